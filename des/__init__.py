@@ -1,0 +1,1 @@
+"""des: discrete-event systems and supervisory control (Ramadge-Wonham, TCT-compatible)."""

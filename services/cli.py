@@ -1,0 +1,79 @@
+"""The `overseer` command line: one subcommand per job, each implemented in its own module.
+
+Subcommands are registered in COMMANDS as ``name: (module, help)``.  The module is
+imported only when its subcommand runs (so ``overseer --help`` stays fast and does not
+load MuJoCo or Zenoh) and must define ``configure(parser)`` and ``run(args) -> int``.
+A module that does not exist yet makes its subcommand say "not yet" and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "synth": ("des.cli_synth", "synthesize a cell's supervisor from its model (SYNC, MEET, SUPCON)"),
+    "router": ("services.common.router_cli", "run a Zenoh router for the cell's bus"),
+    "supervisor": ("services.supervisor.cli", "run the central supervisor service (or `supervisor reset`)"),
+    "state": ("services.supervisor.state_cli", "print the supervisor's current state as JSON"),
+    "submit": ("services.supervisor.submit_cli", "submit one event to the supervisor (operators, debugging)"),
+    "robot": ("services.robot.cli", "run a legged-robot machine service (first or second task)"),
+    "conveyor": ("services.conveyor.cli", "run the conveyor machine service"),
+    "deliver": ("services.robot.deliver_cli", "start a delivery (operator goal for the first task)"),
+    "ack": ("services.robot.ack_cli", "acknowledge an error state that needs an operator"),
+    "planner": ("services.planner.cli", "run the path-planner service (OMPL over a traversability map)"),
+    "plan": ("services.planner.plan_cli", "plan one path and optionally draw it"),
+    "physics": ("services.physics.cli", "run the MuJoCo physics world service, or render a snapshot"),
+    "up": ("services.bringup.up_cli", "start the whole cell as separate processes and run a delivery"),
+    "chaos": ("services.bringup.chaos_cli", "run deliveries while killing services and injecting faults"),
+    "bench": ("services.bench_cli", "run a benchmark (synthesis, grant, physics, planner)"),
+}
+
+
+def _load(module_name: str):
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and module_name.startswith(exc.name):
+            return None
+        raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="overseer",
+        description="Coordinate machines with a supervisor computed by supervisory control theory.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, description=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        if argv and argv[0] not in ("-h", "--help"):
+            parser.parse_args(argv)  # argparse reports the unknown command and exits 2
+        parser.print_help()
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    module_name, help_text = COMMANDS[name]
+    module = _load(module_name)
+    sub = argparse.ArgumentParser(prog=f"overseer {name}", description=help_text)
+    if module is None:
+        sub.parse_args(rest)
+        print(f"overseer {name}: not yet implemented", file=sys.stderr)
+        return 2
+    module.configure(sub)
+    args = sub.parse_args(rest)
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""What every service shares: wire protocol (pydantic + msgpack), key expressions, Zenoh sessions."""

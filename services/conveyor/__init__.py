@@ -1,0 +1,1 @@
+"""The conveyor-belt machine service."""

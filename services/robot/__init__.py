@@ -1,0 +1,1 @@
+"""Legged-robot machine services (First-Task and Second-Task Robot of the paper)."""
