@@ -1,0 +1,329 @@
+"""Unit tests of the des core on small hand-checked automata, the paper's figures,
+and a small transfer line against libFAUDES and TCT."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import des
+from des.examples import transfer_line, transfer_line_problem
+
+
+def rows(a: des.Automaton) -> list[tuple[int, int, int]]:
+    return [tuple(int(x) for x in r) for r in a.transitions]
+
+
+# --------------------------------------------------------------------- Automaton
+def test_automaton_sorts_transitions_and_derives_alphabet_and_controllable():
+    a = des.Automaton(3, [(1, 4, 2), (0, 3, 1), (1, 2, 0), (2, 5, 0)], marked=[2, 0])
+    assert rows(a) == [(0, 3, 1), (1, 2, 0), (1, 4, 2), (2, 5, 0)]
+    assert isinstance(a.transitions, np.ndarray) and a.transitions.dtype == np.int64
+    assert a.n_states == 3 and a.n_transitions == 4
+    assert a.marked.tolist() == [0, 2]
+    assert a.alphabet == (2, 3, 4, 5)
+    assert a.controllable == (3, 5)
+    assert a.uncontrollable == (2, 4)
+    assert a.next_state(1, 4) == 2 and a.next_state(1, 3) is None
+    assert a.enabled(1) == [2, 4]
+    assert a.is_marked(2) and not a.is_marked(1)
+    assert a.successors(2).tolist() == [-1, 0, -1]
+    assert a.table.shape == (3, 4)
+    assert "3 states" in repr(a) and "4 transitions" in repr(a)
+
+
+def test_automaton_explicit_alphabet_and_controllable():
+    a = des.Automaton(1, [(0, 1, 0)], marked=[0], alphabet=[1, 2, 8], controllable=[2])
+    assert a.alphabet == (1, 2, 8) and a.controllable == (2,)
+    with pytest.raises(ValueError, match=r"events \[1\] occur on transitions"):
+        des.Automaton(1, [(0, 1, 0)], alphabet=[2])
+    with pytest.raises(ValueError, match="not in the alphabet"):
+        des.Automaton(1, [(0, 1, 0)], controllable=[3])
+
+
+def test_automaton_rejects_nondeterminism_naming_state_and_event():
+    with pytest.raises(ValueError, match="state 1 has event 7 to both 0 and 2"):
+        des.Automaton(3, [(0, 1, 1), (1, 7, 2), (1, 7, 0)])
+    # the same transition twice is not nondeterministic
+    assert des.Automaton(2, [(0, 1, 1), (0, 1, 1)]).n_transitions == 1
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(n_states=2, transitions=[(0, 1, 2)]), "target state 2 out of range"),
+    (dict(n_states=2, transitions=[(-1, 1, 0)]), "source state -1 out of range"),
+    (dict(n_states=2, transitions=[(0, -3, 1)]), "negative event"),
+    (dict(n_states=2, initial=2), "initial state 2 out of range"),
+    (dict(n_states=2, marked=[5]), "marked state 5 out of range"),
+    (dict(n_states=0, initial=1), "empty automaton"),
+])
+def test_automaton_rejects_bad_input(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        des.Automaton(**kwargs)
+
+
+def test_empty_automaton_and_equality():
+    e = des.Automaton(0)
+    assert e.n_states == 0 and e.is_empty and e.n_transitions == 0
+    a = des.Automaton(2, [(0, 1, 1)], [1])
+    assert a == des.Automaton(2, [(0, 1, 1)], [1], name="other")
+    assert a != des.Automaton(2, [(0, 1, 1)], [0])
+
+
+# --------------------------------------------------------------------- products
+A = des.Automaton(2, [(0, 1, 1), (1, 2, 0)], marked=[0], name="A")   # events 1, 2
+B = des.Automaton(2, [(0, 2, 1), (1, 3, 0)], marked=[0], name="B")   # events 2, 3
+
+
+def test_sync_shared_and_unshared_events():
+    s, states = des.sync(A, B, with_states=True)
+    # (0,0) -1-> (1,0) -2-> (0,1); (0,1) -1-> (1,1), -3-> (0,0); (1,1) -3-> (1,0)
+    assert states.tolist() == [[0, 0], [1, 0], [0, 1], [1, 1]]
+    assert rows(s) == [(0, 1, 1), (1, 2, 2), (2, 1, 3), (2, 3, 0), (3, 3, 1)]
+    assert s.marked.tolist() == [0]
+    assert s.alphabet == (1, 2, 3) and s.controllable == (1, 3)
+
+
+def test_sync_of_disjoint_alphabets_is_the_shuffle():
+    c = des.Automaton(2, [(0, 5, 1)], marked=[1])
+    s = des.sync(A, c)
+    assert (s.n_states, s.n_transitions) == (4, 6)
+    assert len(s.marked) == 1
+
+
+def test_meet_is_the_intersection():
+    assert des.meet(A, B).n_states == 1 and des.meet(A, B).n_transitions == 0
+    c = des.Automaton(3, [(0, 1, 1), (1, 2, 2)], marked=[2])
+    m = des.meet(A, c)
+    assert rows(m) == [(0, 1, 1), (1, 2, 2)]
+    assert m.marked.tolist() == [2]         # (0, 2): marked in both
+    assert m.alphabet == (1, 2)
+    m2 = des.meet(A, des.Automaton(3, [(0, 1, 1), (1, 2, 2)], marked=[0, 2]))
+    assert m2.marked.tolist() == [0, 2]     # (0,0) and (0,2) are marked in both
+
+
+def test_sync_rejects_conflicting_controllability():
+    x = des.Automaton(2, [(0, 1, 1)], controllable=[])
+    with pytest.raises(ValueError, match="event 1 is uncontrollable in M1 but controllable in A"):
+        des.sync(A, x)
+
+
+# --------------------------------------------------------------------- trim etc.
+def test_trim_removes_unreachable_and_blocking_states():
+    a = des.Automaton(4, [(0, 1, 1), (1, 3, 2), (1, 5, 0), (3, 1, 0)], marked=[0])
+    assert des.reachable(a).tolist() == [0, 1, 2]
+    assert des.coreachable(a).tolist() == [0, 1, 3]
+    t = des.trim(a)
+    assert rows(t) == [(0, 1, 1), (1, 5, 0)] and t.marked.tolist() == [0]
+    assert des.is_trim(t) and not des.is_trim(a) and not des.is_nonblocking(a)
+    assert des.trim(des.Automaton(2, [(0, 1, 1)], marked=[])).n_states == 0
+
+
+def test_selfloop_adds_loops_and_refuses_conflicts():
+    s = des.selfloop(A, [7, 8])
+    assert rows(s) == [(0, 1, 1), (0, 7, 0), (0, 8, 0), (1, 2, 0), (1, 7, 1), (1, 8, 1)]
+    assert s.alphabet == (1, 2, 7, 8) and s.controllable == (1, 7)
+    with pytest.raises(ValueError, match="state 0 of A already has event 1 to state 1"):
+        des.selfloop(A, [1])
+
+
+def test_minstate_merges_equivalent_states_only():
+    a = des.Automaton(4, [(0, 1, 1), (1, 2, 2), (2, 1, 3), (3, 2, 0)], marked=[0, 2])
+    m = des.minstate(a)
+    assert rows(m) == [(0, 1, 1), (1, 2, 0)] and m.marked.tolist() == [0]
+    # same marking, different enabled events: not merged
+    b = des.Automaton(3, [(0, 1, 1), (1, 2, 2), (2, 3, 0)], marked=[])
+    assert des.minstate(b).n_states == 3
+    # unreachable states are dropped
+    c = des.Automaton(3, [(0, 1, 0), (2, 1, 0)], marked=[0])
+    assert des.minstate(c).n_states == 1
+
+
+def test_isomorph_ignores_numbering():
+    a = des.Automaton(3, [(0, 1, 1), (1, 2, 2), (2, 3, 0)], marked=[2])
+    b = des.Automaton(3, [(2, 1, 0), (0, 2, 1), (1, 3, 2)], marked=[1], initial=2)
+    assert des.isomorph(a, b)
+    assert not des.isomorph(a, b.with_(marked=[0]))
+    # unreachable parts do not matter
+    assert des.isomorph(a, des.Automaton(4, rows(a) + [(3, 1, 3)], marked=[2]))
+    assert des.isomorph(des.Automaton(0), des.Automaton(0))
+
+
+# --------------------------------------------------------------------- supcon
+def small_factory():
+    m1 = des.Automaton(2, [(0, 11, 1), (1, 12, 0)], marked=[0], name="M1")
+    m2 = des.Automaton(2, [(0, 21, 1), (1, 22, 0)], marked=[0], name="M2")
+    buf = des.Automaton(2, [(0, 12, 1), (1, 21, 0)], marked=[0], name="BUF")
+    plant = des.sync(m1, m2)
+    spec = des.selfloop(buf, [11, 22])
+    return plant, spec
+
+
+def test_supcon_small_factory_by_hand():
+    plant, spec = small_factory()
+    assert (plant.n_states, plant.n_transitions) == (4, 8)
+    sup, pstates = des.supcon(plant, spec, with_states=True)
+    # states (m1, m2, buffer): 0=(0,0,0) 1=(1,0,0) 2=(0,0,1) 3=(0,1,0) 4=(1,1,0) 5=(0,1,1)
+    assert rows(sup) == [(0, 11, 1), (1, 12, 2), (2, 21, 3), (3, 11, 4), (3, 22, 0),
+                         (4, 12, 5), (4, 22, 1), (5, 22, 2)]
+    assert sup.marked.tolist() == [0]
+    plant_pairs = des.sync(*small_factory_machines(), with_states=True)[1]
+    assert [tuple(plant_pairs[g]) for g in pstates] == [(0, 0), (1, 0), (0, 0), (0, 1),
+                                                        (1, 1), (0, 1)]
+    assert des.is_controllable(plant, sup) and des.is_nonblocking(sup)
+    assert des.condat(plant, sup) == {0: (21,), 1: (21,), 2: (11,), 3: (), 4: (), 5: (11,)}
+
+
+def small_factory_machines():
+    return (des.Automaton(2, [(0, 11, 1), (1, 12, 0)], marked=[0]),
+            des.Automaton(2, [(0, 21, 1), (1, 22, 0)], marked=[0]))
+
+
+def test_supcon_empty_when_no_supervisor_exists():
+    plant = des.Automaton(3, [(0, 1, 1), (1, 2, 2)], marked=[2])
+    spec = des.Automaton(2, [(0, 1, 1)], marked=[0, 1], alphabet=[1, 2])
+    sup = des.supcon(plant, spec)
+    assert sup.n_states == 0 and sup.n_transitions == 0
+    assert des.supcon(plant, spec, with_states=True)[1].size == 0
+
+
+def test_supcon_iterates_blocking_and_uncontrollable_removal():
+    # 0 -1-> 1 -2(u)-> 2 -3-> 0 and 1 -5-> 0; the spec forbids 3, so 2 blocks,
+    # then 1 is bad (uncontrollable 2 into it), so 1 is disabled at 0.
+    plant = des.Automaton(3, [(0, 1, 1), (1, 2, 2), (2, 3, 0), (1, 5, 0)], marked=[0])
+    spec = des.Automaton(1, [(0, 1, 0), (0, 2, 0), (0, 5, 0)], marked=[0], alphabet=[1, 2, 3, 5])
+    sup = des.supcon(plant, spec)
+    assert sup.n_states == 1 and sup.n_transitions == 0 and sup.marked.tolist() == [0]
+
+
+def test_supcon_disables_plant_events_the_spec_does_not_know():
+    plant = des.Automaton(2, [(0, 1, 1), (1, 3, 0), (0, 5, 0)], marked=[0])
+    spec = des.Automaton(2, [(0, 1, 1), (1, 3, 0)], marked=[0])
+    assert rows(des.supcon(plant, spec)) == [(0, 1, 1), (1, 3, 0)]
+
+
+def test_supcon_rejects_disagreeing_controllability():
+    plant = des.Automaton(2, [(0, 1, 1)], marked=[1])
+    spec = des.Automaton(2, [(0, 1, 1)], marked=[1], controllable=[])
+    with pytest.raises(ValueError, match="event 1 is controllable in the plant"):
+        des.supcon(plant, spec)
+
+
+def test_is_controllable_reports_the_offending_pair_and_event():
+    plant = des.Automaton(3, [(0, 1, 1), (1, 3, 2), (2, 4, 0)], marked=[0])
+    sup = des.Automaton(3, [(0, 1, 1), (1, 3, 2)], marked=[0])
+    res = des.is_controllable(plant, sup)
+    assert not res
+    assert (res.sup_state, res.plant_state, res.event, res.trace) == (2, 2, 4, (1, 3))
+    assert "uncontrollable event 4" in str(res)
+    assert des.is_controllable(plant, plant)
+
+
+def test_nonconflict():
+    a = des.Automaton(3, [(0, 1, 1), (0, 3, 2)], marked=[1])
+    b = des.Automaton(2, [(0, 1, 1)], marked=[1], alphabet=[1, 3])
+    assert des.nonconflict(a, b)                       # only 1: (1,1) is marked
+    c = des.Automaton(2, [(0, 3, 1)], marked=[1], alphabet=[1, 3])
+    assert not des.nonconflict(a, c)                   # only 3: (2,1) is a dead end
+
+
+# --------------------------------------------------------------------- the paper
+SIGMA = [0, 1, 2, 3, 4, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23]
+
+
+def follow(a, followers, strict=False):
+    tr = [(0, a, 1)] + [(1, b, 0) for b in followers]
+    tr += [(0, e, 0) for e in SIGMA if e != a and not (strict and e in followers)]
+    return des.Automaton(2, tr, marked=[0], alphabet=SIGMA, name=f"follow{a}")
+
+
+def paper_cell():
+    m1 = des.Automaton(4, [(0, 1, 1), (1, 3, 2), (1, 0, 3), (2, 5, 0), (2, 0, 3), (3, 17, 0)],
+                       marked=[0], name="first_task")
+    m2 = des.Automaton(3, [(0, 19, 1), (1, 7, 0), (1, 2, 2), (2, 15, 0)], marked=[0],
+                       name="conveyor")
+    m3 = des.Automaton(5, [(0, 21, 2), (2, 9, 1), (2, 4, 3), (1, 11, 4), (1, 4, 3), (3, 23, 0),
+                           (4, 13, 0)], marked=[0], name="second_task")
+    specs = [follow(5, [19], True), follow(19, [7, 2]), follow(7, [21], True),
+             follow(21, [9, 4]), follow(9, [11, 4]), follow(11, [13]), follow(0, [17]),
+             follow(4, [23]), follow(2, [15])]
+    return (m1, m2, m3), specs
+
+
+PAPER_SUPERVISOR = {0: {1: 1}, 1: {0: 2, 3: 3}, 2: {17: 0}, 3: {0: 2, 5: 4}, 4: {19: 5},
+                    5: {2: 6, 7: 7}, 6: {15: 0}, 7: {21: 8}, 8: {4: 9, 9: 10}, 9: {23: 0},
+                    10: {4: 9, 11: 11}, 11: {13: 0}}
+
+
+def test_paper_figures():
+    machines, specs = paper_cell()
+    plant, comp = des.sync(*machines, with_states=True)
+    assert (plant.n_states, plant.n_transitions) == (60, 254)
+    spec = des.meet(*specs)
+    assert (spec.n_states, spec.n_transitions) == (10, 25)
+    sup, pstates = des.supcon(plant, spec, with_states=True)
+    assert (sup.n_states, sup.n_transitions) == (12, 17)
+    got = {s: {e: sup.next_state(s, e) for e in sup.enabled(s)} for s in range(sup.n_states)}
+    assert got == PAPER_SUPERVISOR
+    # nominal run 0-1-3-4-5-7-8-10-11
+    run, state = [0], 0
+    for e in (1, 3, 5, 19, 7, 21, 9, 11):
+        state = sup.next_state(state, e)
+        run.append(state)
+    assert run == [0, 1, 3, 4, 5, 7, 8, 10, 11]
+    assert des.is_nonblocking(sup) and des.is_controllable(plant, sup)
+    # plant state behind each supervisor state: (M1, M2, M3) of the table
+    meaning = [tuple(int(x) for x in comp[g]) for g in pstates]
+    assert meaning == [(0, 0, 0), (1, 0, 0), (3, 0, 0), (2, 0, 0), (0, 0, 0), (0, 1, 0),
+                       (0, 2, 0), (0, 0, 0), (0, 0, 2), (0, 0, 3), (0, 0, 1), (0, 0, 4)]
+    cd = des.condat(plant, sup)
+    assert cd[4] == (1, 21) and cd[7] == (1, 19)
+    assert des.isomorph(des.minstate(sup), sup)
+
+
+# --------------------------------------------------------------------- references
+def to_faudes(faudes, a: des.Automaton, system: bool):
+    g = faudes.System() if system else faudes.Generator()
+    idx = {}
+    for e in a.alphabet:
+        if system:
+            idx[e] = (g.InsControllableEvent if e in a.controllable
+                      else g.InsUncontrollableEvent)(f"e{e}")
+        else:
+            idx[e] = g.InsEvent(f"e{e}")
+    for s in range(a.n_states):
+        g.InsState(s + 1)
+    g.SetInitState(a.initial + 1)
+    for s in a.marked.tolist():
+        g.SetMarkedState(s + 1)
+    for s, e, d in a.transitions.tolist():
+        g.SetTransition(s + 1, idx[e], d + 1)
+    return g
+
+
+@pytest.mark.parametrize("n", [3, 4, 5])
+def test_transfer_line_agrees_with_libfaudes_and_tct(n, tmp_path, monkeypatch):
+    faudes = pytest.importorskip("faudes")
+    pitct = pytest.importorskip("pitct")
+    plant, spec = transfer_line_problem(n)
+    assert plant.n_states == 3 ** n
+    sup = des.supcon(plant, spec)
+    result = faudes.Generator()
+    faudes.SupCon(to_faudes(faudes, plant, True), to_faudes(faudes, spec, False), result)
+    assert (sup.n_states, sup.n_transitions) == (result.Size(), result.TransRelSize())
+    assert sup.n_states == 3 * 4 ** (n - 1)
+    monkeypatch.chdir(tmp_path)
+    pitct.init(str(tmp_path / "tct"), overwrite=True)
+    for nm, a in (("PLANT", plant), ("SPEC", spec)):
+        pitct.create(nm, a.n_states, [tuple(r) for r in a.transitions.tolist()],
+                     a.marked.tolist())
+    pitct.supcon("SUP", "PLANT", "SPEC")
+    tct = des.Automaton(pitct.statenum("SUP"), [t[:3] for t in pitct.trans("SUP")],
+                        pitct.marker("SUP"))
+    assert des.isomorph(sup, tct)
+
+
+def test_transfer_line_components():
+    machines, buffers = transfer_line(3)
+    assert len(machines) == 3 and len(buffers) == 2
+    assert rows(machines[0]) == [(0, 11, 1), (1, 12, 0), (1, 14, 2), (2, 13, 0)]
+    assert machines[0].controllable == (11, 13)
+    assert rows(buffers[0]) == [(0, 12, 1), (1, 21, 0)]
