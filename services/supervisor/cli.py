@@ -1,0 +1,136 @@
+"""`overseer supervisor`: run the cell's supervisor; `supervisor reset` / `supervisor verify`.
+
+    overseer supervisor --model paper --cell paper --connect tcp/127.0.0.1:7447 --journal PATH
+    overseer supervisor reset --cell paper [--reason TEXT]      (operator: leave halted mode)
+    overseer supervisor verify --model paper --journal PATH     (check the whole hash chain)
+
+Exit codes: 0 stopped cleanly, 1 cannot start (bus, model), 3 journal refused (corrupted,
+other model), 4 a journal commit failed while running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+
+from services.common.session import BusOptions, add_bus_arguments, open_session
+
+
+def default_journal(cell: str) -> str:
+    return os.environ.get("OVERSEER_JOURNAL") or os.path.join("var", f"supervisor-{cell}.sqlite")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("action", nargs="?", choices=["run", "reset", "verify"], default="run",
+                        help="run the supervisor (default), reset a halted one, or verify a journal")
+    parser.add_argument("--model", default=None,
+                        help="built-in model name or path of a model file (default: the cell name)")
+    add_bus_arguments(parser)
+    parser.add_argument("--journal", default=None,
+                        help="SQLite journal path (default: $OVERSEER_JOURNAL or var/supervisor-<cell>.sqlite)")
+    parser.add_argument("--repair", action="store_true",
+                        help="if the journal's tail is corrupted, copy it aside and start from the last "
+                             "good entry (default: refuse to start)")
+    parser.add_argument("--rate-limit", type=float, default=200.0,
+                        help="submissions per second allowed per machine, 0 = unlimited (default: %(default)s)")
+    parser.add_argument("--burst", type=int, default=100, help="burst size of the rate limit (default: %(default)s)")
+    parser.add_argument("--snapshot-every", type=int, default=1000,
+                        help="journal entries between snapshots (default: %(default)s)")
+    parser.add_argument("--reason", default="", help="reset: why (recorded in the journal)")
+    parser.add_argument("--timeout", type=float, default=5.0, help="reset: seconds to wait for the reply")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def _compile(model_name: str):
+    from des.model import load_cell
+
+    from services.supervisor.engine import CompiledModel
+    return CompiledModel(load_cell(model_name))
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    if args.action == "reset":
+        return _reset(args)
+    try:
+        model = _compile(args.model or args.cell)
+    except Exception as exc:  # ModelError, empty supervisor: say it, do not trace
+        print(f"overseer supervisor: cannot load model {args.model or args.cell!r}: {exc}", file=sys.stderr)
+        return 1
+    journal_path = args.journal or default_journal(args.cell)
+    if args.action == "verify":
+        return _verify(args, model, journal_path)
+    return _run(args, model, journal_path)
+
+
+def _verify(args, model, path: str) -> int:
+    from services.supervisor.journal import Journal, JournalError
+    if not os.path.exists(path):
+        print(f"overseer supervisor verify: no journal at {path}", file=sys.stderr)
+        return 3
+    j = Journal(path, args.cell, model.digest)
+    try:
+        j.open()
+        n = j.verify()
+    except JournalError as exc:
+        print(f"overseer supervisor verify: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        j.close()
+    print(f"journal {path}: {n} entries, hash chain intact (cell {args.cell}, model {model.digest})")
+    return 0
+
+
+def _run(args, model, journal_path: str) -> int:
+    from services.supervisor.journal import Journal, JournalError
+    from services.supervisor.service import SupervisorService
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    journal = Journal(journal_path, args.cell, model.digest, snapshot_every=args.snapshot_every)
+    try:
+        with open_session(BusOptions.from_args(args)) as session:
+            service = SupervisorService(session, args.cell, model, journal, rate_limit=args.rate_limit,
+                                        burst=args.burst, repair=args.repair)
+            try:
+                rec = service.start()
+            except JournalError as exc:
+                print(f"overseer supervisor: {exc}", file=sys.stderr)
+                service.stop()
+                return 3
+            if rec.repaired:
+                print(f"overseer supervisor: journal repaired: {rec.repaired}", file=sys.stderr)
+            st = service.engine.view()
+            print(f"overseer supervisor: cell {args.cell}, model {model.cell_name} ({model.digest}, "
+                  f"{model.supervisor.n_states} states, {model.supervisor.n_transitions} transitions); "
+                  f"journal {journal_path}: resumed at entry {st.seq} (snapshot + {len(rec.records)} "
+                  f"entries in {rec.seconds * 1e3:.1f} ms), state {st.state}, mode {st.mode}", flush=True)
+            while not stop.is_set() and not service.stopped.is_set():
+                stop.wait(0.2)
+            service.stop()
+            if service.fatal is not None:
+                print(f"overseer supervisor: stopped: journal commit failed: {service.fatal}", file=sys.stderr)
+                return 4
+    except Exception as exc:  # zenoh cannot connect, etc.
+        print(f"overseer supervisor: cannot run: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _reset(args) -> int:
+    from services.supervisor.client import SupervisorClient, SupervisorUnreachable
+    try:
+        with open_session(BusOptions.from_args(args)) as session:
+            client = SupervisorClient(session, args.cell, timeout=args.timeout)
+            reply = client.reset(reason=args.reason, operator=os.environ.get("USER", "operator") or "operator")
+    except SupervisorUnreachable as exc:
+        print(f"overseer supervisor reset: {exc}", file=sys.stderr)
+        return 1
+    print(reply.model_dump_json())
+    return 0 if reply.accepted else 1

@@ -1,0 +1,108 @@
+"""Talking to the supervisor from a machine, an operator tool, a test or a benchmark.
+
+`SupervisorClient` wraps the four supervisor keys on an open Zenoh session.  A missing
+reply raises `SupervisorUnreachable`: a machine must then NOT act on a controllable event
+(fail-safe), and may resend the same seq later (a retransmission is idempotent).
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+
+import zenoh
+
+from services.common import keys
+from services.common.protocol.supervisor import (AdminReply, AdminRequest, Decision, EventSubmission,
+                                                 LogEntry, LogPage, SupervisorState)
+from services.common.wire import WireError
+
+
+class SupervisorUnreachable(RuntimeError):
+    """No (valid) reply from the supervisor within the timeout."""
+
+
+def _first_ok(replies, what: str):
+    errors = []
+    for reply in replies:
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+    if errors:
+        raise SupervisorUnreachable(f"{what}: the supervisor answered with an error: {'; '.join(errors)}")
+    raise SupervisorUnreachable(f"{what}: no reply from the supervisor (is it running and reachable?)")
+
+
+class SupervisorClient:
+    """Submit events and read the state/log of one cell's supervisor."""
+
+    def __init__(self, session: zenoh.Session, cell: str, timeout: float = 5.0):
+        self.session = session
+        self.cell = cell
+        self.timeout = timeout
+        self._queriers: dict[str, zenoh.Querier] = {}
+        self._seq: dict[str, itertools.count] = {}
+        self._lock = threading.Lock()
+
+    def _querier(self, key: str) -> zenoh.Querier:
+        q = self._queriers.get(key)
+        if q is None:
+            q = self.session.declare_querier(key, timeout=self.timeout, express=True)
+            self._queriers[key] = q
+        return q
+
+    def next_seq(self, machine: str) -> int:
+        """A fresh seq for `machine`, above the supervisor's last recorded one on first use."""
+        with self._lock:
+            if machine not in self._seq:
+                st = self.state()
+                self._seq[machine] = itertools.count(st.seqs.get(machine, 0) + 1)
+            return next(self._seq[machine])
+
+    def submit_raw(self, machine: str, payload: bytes) -> Decision:
+        """Send raw bytes as a submission of `machine` (tests of bad input use this)."""
+        key = keys.supervisor_event(self.cell, machine)
+        raw = _first_ok(self._querier(key).get(payload=payload), f"submit on {key}")
+        return Decision.decode(raw)
+
+    def submit(self, machine: str, event: int, kind: str = "request", seq: int | None = None,
+               data: dict | None = None) -> Decision:
+        if seq is None:
+            seq = self.next_seq(machine)
+        return self.submit_raw(machine, EventSubmission(seq=seq, event=event, kind=kind, data=data).encode())
+
+    def state(self) -> SupervisorState:
+        key = keys.supervisor_state(self.cell)
+        raw = _first_ok(self.session.get(key, timeout=self.timeout), f"state query on {key}")
+        return SupervisorState.decode(raw)
+
+    def log(self, since: int = 0, limit: int = 1000) -> list[LogEntry]:
+        """Every journal entry after `since` (pages through the queryable)."""
+        out: list[LogEntry] = []
+        key = keys.supervisor_log(self.cell)
+        while True:
+            raw = _first_ok(self.session.get(f"{key}?since={since};limit={min(limit, 1000)}",
+                                             timeout=self.timeout), f"log query on {key}")
+            page = LogPage.decode(raw)
+            out.extend(page.entries)
+            if page.complete or not page.entries or len(out) >= limit:
+                return out[:limit]
+            since = page.entries[-1].supervisor_seq
+
+    def reset(self, reason: str = "", operator: str = "operator") -> AdminReply:
+        key = keys.supervisor_admin(self.cell)
+        raw = _first_ok(self.session.get(key, payload=AdminRequest(action="reset", operator=operator,
+                                                                   reason=reason).encode(),
+                                         timeout=self.timeout), f"reset on {key}")
+        return AdminReply.decode(raw)
+
+    def close(self) -> None:
+        for q in self._queriers.values():
+            try:
+                q.undeclare()
+            except Exception:
+                pass
+        self._queriers.clear()
+
+
+__all__ = ["SupervisorClient", "SupervisorUnreachable", "WireError"]

@@ -1,0 +1,336 @@
+"""The supervisor's journal: SQLite (WAL, synchronous=FULL), append-only, hash-chained.
+
+Why each piece:
+
+- WAL + synchronous=FULL: a COMMIT returns only after the WAL is fsync'd, so a decision
+  whose reply was sent survives `kill -9` and power loss.  A torn WAL frame (a commit
+  that never finished, hence never answered) fails SQLite's frame checksum and is
+  discarded by SQLite itself.
+- Group commit: `append` writes a whole batch of entries in one transaction (one fsync);
+  the service hands it every decision that arrived while the previous commit ran, so
+  throughput grows with load instead of collapsing under fsync.
+- Append-only: triggers refuse UPDATE and DELETE on entries; nothing in the service
+  rewrites history.
+- Hash chain: entry n stores ``sha256(hash[n-1] || body[n])`` (body = the msgpack entry);
+  a corrupted or torn row, a missing row or a row from another journal breaks the chain
+  and is reported with its position (`JournalCorrupt`), never silently used.  The
+  supervisor refuses to start on it unless the operator asks for `repair` (then the
+  journal is copied aside and the bad tail dropped, and the report says which entries).
+- Snapshots: every `snapshot_every` entries the engine state is stored (checksummed and
+  anchored to the chain hash of its entry), so recovery reads one snapshot plus at most
+  `snapshot_every` entries however long the history; `verify` checks the whole chain.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from services.supervisor.engine import Record
+
+SCHEMA_VERSION = "1"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS journal (
+    seq INTEGER PRIMARY KEY,
+    kind TEXT NOT NULL,
+    machine TEXT NOT NULL,
+    mseq INTEGER NOT NULL,
+    event INTEGER,
+    state INTEGER NOT NULL,
+    mode TEXT NOT NULL,
+    at REAL NOT NULL,
+    body BLOB NOT NULL,
+    hash BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS snapshots (
+    seq INTEGER PRIMARY KEY,
+    chain BLOB NOT NULL,
+    body BLOB NOT NULL,
+    checksum BLOB NOT NULL
+);
+CREATE TRIGGER IF NOT EXISTS journal_no_update BEFORE UPDATE ON journal
+    BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS journal_no_delete BEFORE DELETE ON journal
+    BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
+"""
+
+
+class JournalError(RuntimeError):
+    """The journal cannot be used (wrong model, unreadable file); str() says why."""
+
+
+class JournalCorrupt(JournalError):
+    """The hash chain breaks at `position`: entries from there on cannot be trusted."""
+
+    def __init__(self, path: str, position: int, reason: str, last_good: int):
+        self.path, self.position, self.reason, self.last_good = path, position, reason, last_good
+        super().__init__(
+            f"journal {path} is corrupted at entry {position}: {reason}; the last good entry is "
+            f"{last_good}. Refusing to start: restore the journal from a backup, or restart with "
+            f"--repair to keep entries 1..{last_good} (the file is copied aside first)")
+
+
+def genesis(cell: str, model: str) -> bytes:
+    return hashlib.sha256(f"overseer journal v{SCHEMA_VERSION}\0{cell}\0{model}".encode()).digest()
+
+
+def chain(prev: bytes, body: bytes) -> bytes:
+    return hashlib.sha256(prev + body).digest()
+
+
+def _snapshot_checksum(seq: int, chain_hash: bytes, body: bytes) -> bytes:
+    return hashlib.sha256(seq.to_bytes(8, "big") + chain_hash + body).digest()
+
+
+@dataclass
+class Recovery:
+    """What `open` found: the snapshot to start from and the entries after it."""
+
+    snapshot: dict[str, Any] | None
+    records: list[Record] = field(default_factory=list)
+    last_seq: int = 0
+    repaired: str = ""  # what --repair dropped, if anything
+    seconds: float = 0.0
+
+
+class Journal:
+    """One SQLite file; one writer (the service's decision thread), thread-safe readers."""
+
+    def __init__(self, path: str | os.PathLike, cell: str, model: str, snapshot_every: int = 1000):
+        self.path = str(path)
+        self.cell = cell
+        self.model = model
+        self.snapshot_every = max(1, int(snapshot_every))
+        self._db: sqlite3.Connection | None = None
+        self._reader: sqlite3.Connection | None = None
+        self._reader_lock = threading.Lock()
+        self._chain = genesis(cell, model)
+        self.last_seq = 0
+        self._last_snapshot = 0
+        self._checkpointer: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ opening
+    def _connect(self) -> sqlite3.Connection:
+        db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=30)
+        db.execute("PRAGMA journal_mode=WAL")
+        db.execute("PRAGMA synchronous=FULL")
+        return db
+
+    def open(self, repair: bool = False) -> Recovery:
+        """Open (or create) the journal, verify it, and return what to replay."""
+        t0 = time.perf_counter()
+        Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._db = self._connect()
+            self._db.execute("PRAGMA wal_autocheckpoint=0")  # checkpoints run in the background
+            self._db.executescript(_SCHEMA)
+            self._check_meta()
+            try:
+                rec = self._recover()
+            except JournalCorrupt as exc:
+                if not repair:
+                    raise
+                rec = self._repair(exc)
+        except sqlite3.DatabaseError as exc:
+            self.close()
+            raise JournalError(f"journal {self.path} is unreadable ({exc}); refusing to start: "
+                               "restore it from a backup or move it aside") from None
+        except JournalError:
+            self.close()
+            raise
+        self._reader = self._connect()
+        self._checkpointer = threading.Thread(target=self._checkpoint_loop, name="journal-checkpoint",
+                                              daemon=True)
+        self._checkpointer.start()
+        rec.seconds = time.perf_counter() - t0
+        return rec
+
+    def _check_meta(self) -> None:
+        db = self._db
+        meta = dict(db.execute("SELECT key, value FROM meta").fetchall())
+        if not meta:
+            n = db.execute("SELECT COUNT(*) FROM journal").fetchone()[0]
+            if n:
+                raise JournalError(f"journal {self.path} has {n} entries but no header (meta table); "
+                                   "refusing to start")
+            db.execute("BEGIN IMMEDIATE")
+            db.executemany("INSERT INTO meta VALUES (?, ?)", [
+                ("schema", SCHEMA_VERSION), ("cell", self.cell), ("model", self.model),
+                ("created", f"{time.time():.3f}")])
+            db.execute("COMMIT")
+            return
+        if meta.get("schema") != SCHEMA_VERSION:
+            raise JournalError(f"journal {self.path} has schema {meta.get('schema')!r}, expected {SCHEMA_VERSION}")
+        if meta.get("cell") != self.cell or meta.get("model") != self.model:
+            raise JournalError(
+                f"journal {self.path} was written for cell {meta.get('cell')!r} model {meta.get('model')}, "
+                f"but this supervisor runs cell {self.cell!r} model {self.model}; its states would mean "
+                "nothing here. Use another --journal (or the model it was written for)")
+
+    def _recover(self) -> Recovery:
+        db = self._db
+        snapshot, start, prev = None, 0, genesis(self.cell, self.model)
+        for seq, chain_hash, body, checksum in db.execute(
+                "SELECT seq, chain, body, checksum FROM snapshots ORDER BY seq DESC"):
+            if _snapshot_checksum(seq, chain_hash, body) != checksum:
+                continue  # a damaged snapshot is skipped; an older one (or the chain) takes over
+            row = db.execute("SELECT hash FROM journal WHERE seq = ?", (seq,)).fetchone()
+            if row is None or row[0] != chain_hash:
+                continue
+            snapshot, start, prev = msgpack.unpackb(body, raw=False), seq, chain_hash
+            break
+        records = self._verified(start, prev)
+        self._last_snapshot = start
+        return Recovery(snapshot, records, self.last_seq)
+
+    def _verified(self, start: int, prev: bytes) -> list[Record]:
+        """Entries after `start`, checking the chain from `prev`; sets last_seq and the chain head."""
+        records, expected = [], start + 1
+        for row in self._db.execute(
+                "SELECT seq, kind, machine, mseq, event, state, mode, at, body, hash FROM journal "
+                "WHERE seq > ? ORDER BY seq", (start,)):
+            rec = self._check_row(row, expected, prev)
+            records.append(rec)
+            prev, expected = row[9], expected + 1
+        self.last_seq, self._chain = expected - 1, prev
+        return records
+
+    def _check_row(self, row, expected: int, prev: bytes) -> Record:
+        seq, kind, machine, mseq, event, state, mode, at, body, digest = row
+        good = expected - 1
+        if seq != expected:
+            raise JournalCorrupt(self.path, expected, f"entry missing (next stored entry is {seq})", good)
+        if not isinstance(body, bytes) or not isinstance(digest, bytes):
+            raise JournalCorrupt(self.path, seq, "body or hash is not a blob", good)
+        if chain(prev, body) != digest:
+            raise JournalCorrupt(self.path, seq, "hash chain mismatch (torn or altered entry)", good)
+        try:
+            rec = Record.from_dict(msgpack.unpackb(body, raw=False))
+        except Exception as exc:
+            raise JournalCorrupt(self.path, seq, f"undecodable entry body ({exc})", good) from None
+        if (rec.supervisor_seq, rec.kind, rec.machine, rec.seq, rec.event, rec.state, rec.mode) != \
+                (seq, kind, machine, mseq, event, state, mode):
+            raise JournalCorrupt(self.path, seq, "columns disagree with the hashed body", good)
+        return rec
+
+    def _repair(self, exc: JournalCorrupt) -> Recovery:
+        """Operator-requested: copy the journal aside, drop entries from the corrupt one on."""
+        db = self._db
+        db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        backup = f"{self.path}.corrupt-{stamp}"
+        shutil.copyfile(self.path, backup)
+        last = db.execute("SELECT MAX(seq) FROM journal").fetchone()[0] or 0
+        db.execute("BEGIN IMMEDIATE")
+        db.execute("DROP TRIGGER journal_no_delete")
+        db.execute("DELETE FROM journal WHERE seq >= ?", (exc.position,))
+        db.execute("DELETE FROM snapshots WHERE seq >= ?", (exc.position,))
+        db.execute("CREATE TRIGGER journal_no_delete BEFORE DELETE ON journal "
+                   "BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END")
+        db.execute("INSERT OR REPLACE INTO meta VALUES ('repaired', ?)",
+                   (f"{stamp}: dropped entries {exc.position}..{last} ({exc.reason}); copy in {backup}",))
+        db.execute("COMMIT")
+        rec = self._recover()
+        rec.repaired = (f"dropped entries {exc.position}..{last} ({exc.reason}); the original journal "
+                        f"is kept in {backup}")
+        return rec
+
+    # ------------------------------------------------------------------ writing
+    def append(self, records: list[Record], snapshot: dict[str, Any] | None = None) -> None:
+        """Write a batch durably (one transaction, one fsync); optionally a snapshot after it."""
+        if not records:
+            return
+        rows, prev = [], self._chain
+        for rec in records:
+            body = msgpack.packb(rec.to_dict(), use_bin_type=True)
+            prev = chain(prev, body)
+            rows.append((rec.supervisor_seq, rec.kind, rec.machine, rec.seq, rec.event, rec.state,
+                         rec.mode, rec.at, body, prev))
+        if rows[0][0] != self.last_seq + 1:
+            raise JournalError(f"batch starts at entry {rows[0][0]} but the journal ends at {self.last_seq}")
+        db = self._db
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            db.executemany("INSERT INTO journal VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
+            last = rows[-1][0]
+            if snapshot is not None and snapshot.get("supervisor_seq") == last:
+                body = msgpack.packb(snapshot, use_bin_type=True)
+                db.execute("INSERT INTO snapshots VALUES (?,?,?,?)",
+                           (last, prev, body, _snapshot_checksum(last, prev, body)))
+            db.execute("COMMIT")
+        except BaseException:
+            db.execute("ROLLBACK")
+            raise
+        self.last_seq, self._chain = rows[-1][0], prev
+        if snapshot is not None:
+            self._last_snapshot = self.last_seq
+
+    def snapshot_due(self, upcoming_last: int) -> bool:
+        return upcoming_last - self._last_snapshot >= self.snapshot_every
+
+    # ------------------------------------------------------------------ reading
+    def entries(self, since: int = 0, limit: int = 1000) -> list[Record]:
+        """Committed entries with supervisor_seq > since (thread-safe; for `log?since=N`)."""
+        with self._reader_lock:
+            rows = self._reader.execute("SELECT body FROM journal WHERE seq > ? ORDER BY seq LIMIT ?",
+                                        (int(since), int(limit))).fetchall()
+        return [Record.from_dict(msgpack.unpackb(b, raw=False)) for (b,) in rows]
+
+    def verify(self) -> int:
+        """Check the whole chain from the first entry (offline tool); returns the entry count."""
+        saved = self.last_seq, self._chain
+        try:
+            self._verified(0, genesis(self.cell, self.model))
+            return self.last_seq
+        finally:
+            self.last_seq, self._chain = saved
+
+    # ------------------------------------------------------------------ housekeeping
+    def _checkpoint_loop(self) -> None:
+        try:
+            conn = self._connect()
+        except sqlite3.Error:
+            return
+        try:
+            while not self._stop.wait(1.0):
+                try:
+                    conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
+                except sqlite3.Error:
+                    pass
+        finally:
+            conn.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._checkpointer is not None:
+            self._checkpointer.join(timeout=5)
+            self._checkpointer = None
+        for name in ("_reader", "_db"):
+            conn = getattr(self, name)
+            if conn is not None:
+                try:
+                    conn.close()
+                except sqlite3.Error:
+                    pass
+                setattr(self, name, None)
+
+
+def read_meta(path: str) -> dict[str, str]:
+    """The journal's header (cell, model digest, ...) without opening it for writing."""
+    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        return dict(conn.execute("SELECT key, value FROM meta").fetchall())
+    finally:
+        conn.close()

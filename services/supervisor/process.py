@@ -1,0 +1,74 @@
+"""Start `overseer supervisor` as a separate process and wait until it answers (tests, bench, bring-up)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from services.common import keys
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class SupervisorProcess:
+    """A supervisor subprocess on a given router endpoint and journal."""
+
+    def __init__(self, endpoint: str, journal: str | os.PathLike, *, cell: str = "paper", model: str = "paper",
+                 extra: list[str] | None = None, env: dict[str, str] | None = None):
+        self.endpoint, self.journal, self.cell, self.model = endpoint, str(journal), cell, model
+        cmd = [sys.executable, "-m", "services.cli", "supervisor", "--model", model, "--cell", cell,
+               "--connect", endpoint, "--journal", self.journal, *(extra or [])]
+        # output goes to a file (a pipe nobody drains would block a chatty supervisor)
+        self.log_path = Path(f"{self.journal}.log")
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "a", encoding="utf-8")
+        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+
+    def wait_ready(self, session, timeout: float = 30.0) -> None:
+        """Block until the supervisor's liveliness token is visible, or raise with its output."""
+        key = keys.alive(self.cell, "supervisor")
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"supervisor exited with {self.proc.returncode}: {self.output()}")
+            if list(session.liveliness().get(key, timeout=1.0)):
+                return
+            time.sleep(0.05)
+        self.kill()
+        raise TimeoutError(f"supervisor not ready after {timeout} s: {self.output()}")
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash would."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait()
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        return self.proc.returncode
+
+    def wait(self, timeout: float = 30.0) -> int:
+        return self.proc.wait(timeout=timeout)
+
+    def output(self) -> str:
+        """Everything the supervisor printed so far (all runs on this journal)."""
+        if not self._log.closed:
+            self._log.flush()
+        try:
+            return self.log_path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return ""
+
+    def close(self) -> None:
+        self.stop()
+        self._log.close()
