@@ -245,3 +245,41 @@ def test_carries_the_box_up_the_stairs():
     print(f"with box: z={s['z']:.3f} x={s['x']:.2f} in {t:.1f} s, box at z={box_z:.3f}")
     assert not s["fallen"] and box_ok
     assert s["x"] > STAIRS.end_x + 0.5 and abs(s["z"] - (STAIRS.top + STAND_HEIGHT)) < 0.03
+
+
+def test_climbs_the_cells_real_staircase_with_the_box():
+    """The physics service's building (models/worlds/paper.xml): from the foot of its
+    staircase to its second floor, on velocity commands along the stairs, box on the tray."""
+    from services.physics import world as cell_world
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = cell_world.build_spec("paper").compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    prefix = cell_world.ROBOT_PREFIX
+    ctl = LocomotionController(model, data, prefix=prefix)
+    foot = data.site_xpos[model.site("stairs_foot").id].copy()
+    head = data.site_xpos[model.site("stairs_head").id].copy()
+    heading = math.atan2(head[1] - foot[1], head[0] - foot[0])
+    ctl.reset_pose(data, foot[0], foot[1], heading)
+    box = model.body("box").id
+    adr = model.jnt_qposadr[model.body(box).jntadr[0]]
+    tray = model.geom(prefix + "tray")
+    data.qpos[adr:adr + 7] = (*data.xpos[ctl.trunk][:2], data.geom_xpos[tray.id][2] + tray.size[2] + 0.1505, 1, 0, 0, 0)
+    mujoco.mj_forward(model, data)
+    run(model, data, ctl, 1.0, BodyCommand(mode="stand"))
+    ctl.set_command(BodyCommand(vx=0.25, mode="walk"))
+    along = np.array([math.cos(heading), math.sin(heading)])
+    t_end = data.time + 40.0
+    while data.time < t_end and not ctl.fallen:
+        ctl.step()
+        mujoco.mj_step(model, data)
+        if (data.xpos[ctl.trunk][:2] - head[:2]) @ along > 0.3:
+            break
+    s = run(model, data, ctl, 2.0, BodyCommand(mode="stand"))
+    rel = data.xmat[ctl.trunk].reshape(3, 3).T @ (data.xpos[box] - data.xpos[ctl.trunk])
+    print(f"cell stairs: z={s['z']:.3f} (second floor {head[2]:.2f} m), box at {np.round(rel, 3)} in the trunk frame")
+    assert not s["fallen"]
+    assert abs(s["z"] - (head[2] + STAND_HEIGHT)) < 0.03 and abs(s["pitch"]) < 0.05
+    assert abs(rel[0]) < 0.07 and abs(rel[1]) < 0.05 and 0.19 < rel[2] < 0.23
