@@ -1,0 +1,237 @@
+"""The journal on real SQLite files: durable batches, recovery, snapshots, and damage detection."""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+
+import pytest
+
+from des.model import load_cell
+from services.supervisor.engine import CompiledModel, Engine
+from services.supervisor.journal import Journal, JournalCorrupt, JournalError
+from services.supervisor.service import recover
+
+NOMINAL = [1, 3, 5, 19, 7, 21, 9, 11, 13]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return CompiledModel(load_cell("paper"))
+
+
+def run_cycles(engine: Engine, n_events: int):
+    """Records of `n_events` accepted events cycling through the paper's nominal delivery."""
+    out, start = [], engine.supervisor_seq
+    for i in range(start, start + n_events):
+        ev = NOMINAL[i % len(NOMINAL)]
+        machine = engine.model.events[ev].machine
+        o = engine.decide(machine, engine.memory[machine].seq + 1, ev, "request")
+        assert o.decision.accepted, o.decision.reason
+        out.append(o.record)
+    return out
+
+
+def write(path, model, n, batch=7, snapshot_every=1000):
+    j = Journal(path, "paper", model.digest, snapshot_every=snapshot_every)
+    eng = Engine(model)
+    recover(eng, j)
+    recs = run_cycles(eng, n)
+    for i in range(0, n, batch):
+        chunk = recs[i:i + batch]
+        snap = eng.snapshot() if (j.snapshot_due(chunk[-1].supervisor_seq) and i + batch >= n) else None
+        j.append(chunk, snap if snap and snap["supervisor_seq"] == chunk[-1].supervisor_seq else None)
+    j.close()
+    return eng
+
+
+def reopen(path, model, repair=False, snapshot_every=1000):
+    j = Journal(path, "paper", model.digest, snapshot_every=snapshot_every)
+    eng = Engine(model)
+    rec = recover(eng, j, repair=repair)
+    return j, eng, rec
+
+
+def test_batches_survive_reopen_with_state_and_seqs(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    before = write(path, model, 40)
+    j, eng, rec = reopen(path, model)
+    try:
+        assert rec.last_seq == 40 and eng.supervisor_seq == 40
+        assert eng.view() == before.view()
+        assert [r.event for r in j.entries(0, 100)] == [NOMINAL[i % 9] for i in range(40)]
+        assert [r.supervisor_seq for r in j.entries(35, 3)] == [36, 37, 38]
+    finally:
+        j.close()
+
+
+def test_wal_and_full_sync_are_in_force(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    j = Journal(path, "paper", model.digest)
+    recover(Engine(model), j)
+    try:
+        assert j._db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        assert j._db.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
+    finally:
+        j.close()
+
+
+def test_entries_are_append_only(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 5)
+    db = sqlite3.connect(path)
+    with pytest.raises(sqlite3.DatabaseError, match="append-only"):
+        db.execute("UPDATE journal SET state = 3 WHERE seq = 2")
+    with pytest.raises(sqlite3.DatabaseError, match="append-only"):
+        db.execute("DELETE FROM journal WHERE seq = 5")
+    db.close()
+
+
+def test_snapshots_bound_recovery(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    j = Journal(path, "paper", model.digest, snapshot_every=50)
+    eng = Engine(model)
+    recover(eng, j)
+    recs = run_cycles(eng, 1000)
+    # the service's rule: a snapshot with a batch whenever one is due
+    shadow = Engine(model)
+    for i in range(0, 1000, 10):
+        chunk = recs[i:i + 10]
+        for r in chunk:
+            shadow.apply(r)
+        j.append(chunk, shadow.snapshot() if j.snapshot_due(chunk[-1].supervisor_seq) else None)
+    j.close()
+    j, eng2, rec = reopen(path, model, snapshot_every=50)
+    try:
+        assert rec.snapshot is not None
+        assert len(rec.records) < 50, "recovery replays only the entries after the last snapshot"
+        assert eng2.view() == eng.view()
+        assert j.verify() == 1000
+    finally:
+        j.close()
+
+
+def _tamper(path, sql, *params):
+    db = sqlite3.connect(path)
+    db.execute("DROP TRIGGER journal_no_update")
+    db.execute(sql, params)
+    db.commit()
+    db.close()
+
+
+def test_altered_tail_entry_is_detected_and_start_refused(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 20)
+    db = sqlite3.connect(path)
+    body = db.execute("SELECT body FROM journal WHERE seq = 20").fetchone()[0]
+    db.close()
+    flipped = body[:-3] + bytes([body[-3] ^ 0x40]) + body[-2:]
+    _tamper(path, "UPDATE journal SET body = ? WHERE seq = 20", flipped)
+    with pytest.raises(JournalCorrupt) as exc:
+        reopen(path, model)
+    assert exc.value.position == 20 and exc.value.last_good == 19
+    assert "corrupted at entry 20" in str(exc.value) and "hash chain mismatch" in str(exc.value)
+
+
+def test_torn_tail_entry_is_detected(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 12)
+    _tamper(path, "UPDATE journal SET body = substr(body, 1, 9) WHERE seq = 12")
+    with pytest.raises(JournalCorrupt, match="corrupted at entry 12"):
+        reopen(path, model)
+
+
+def test_altered_state_column_is_detected(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 9)
+    _tamper(path, "UPDATE journal SET state = 7 WHERE seq = 9")
+    with pytest.raises(JournalCorrupt, match="columns disagree"):
+        reopen(path, model)
+
+
+def test_missing_entry_is_detected(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 9)
+    db = sqlite3.connect(path)
+    db.execute("DROP TRIGGER journal_no_delete")
+    db.execute("DELETE FROM journal WHERE seq = 5")
+    db.commit()
+    db.close()
+    with pytest.raises(JournalCorrupt, match="entry 5: entry missing"):
+        reopen(path, model)
+
+
+def test_repair_on_request_keeps_the_good_prefix_and_a_copy(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 20)
+    _tamper(path, "UPDATE journal SET body = x'00' WHERE seq = 15")
+    j, eng, rec = reopen(path, model, repair=True)
+    try:
+        assert eng.supervisor_seq == 14 and rec.last_seq == 14
+        assert "dropped entries 15..20" in rec.repaired
+        copies = [p for p in os.listdir(tmp_path) if ".corrupt-" in p]
+        assert len(copies) == 1
+        # the repaired journal continues from 14 and stays a valid chain
+        more = run_cycles(eng, 3)
+        j.append(more)
+        assert j.verify() == 17
+    finally:
+        j.close()
+
+
+def test_torn_wal_frame_is_an_unfinished_commit_and_is_dropped(tmp_path, model):
+    """A crash in the middle of a commit leaves a partial WAL frame: SQLite discards it
+    (its frame checksum fails), so the journal ends at the last complete commit.  That
+    commit's reply was never sent, so nothing acknowledged is lost."""
+    path = tmp_path / "j.sqlite"
+    j = Journal(path, "paper", model.digest)
+    eng = Engine(model)
+    recover(eng, j)
+    recs = run_cycles(eng, 10)
+    j.append(recs[:9])
+    j._stop.set()  # no background checkpoint: keep the frames in the WAL
+    j._checkpointer.join()
+    wal = f"{path}-wal"
+    size_before = os.path.getsize(wal)
+    j.append(recs[9:])
+    size_after = os.path.getsize(wal)
+    assert size_after > size_before
+    # simulate the crash: copy the files as they would be with the last commit half-written
+    crash = tmp_path / "crash.sqlite"
+    with open(path, "rb") as f:
+        open(crash, "wb").write(f.read())
+    with open(wal, "rb") as f:
+        data = f.read()
+    open(f"{crash}-wal", "wb").write(data[:size_before + (size_after - size_before) // 2])
+    j.close()
+    j2, eng2, rec = reopen(crash, model)
+    try:
+        assert rec.last_seq == 9 and eng2.supervisor_seq == 9
+    finally:
+        j2.close()
+
+
+def test_truncated_database_file_is_reported_not_used(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 300)  # several pages
+    db = sqlite3.connect(path)
+    db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    db.close()
+    size = os.path.getsize(path)
+    with open(path, "r+b") as f:
+        f.truncate(size // 2 + 100)
+    with pytest.raises(JournalError) as exc:
+        reopen(path, model)
+    msg = str(exc.value)
+    assert "refusing to start" in msg.lower() or "Refusing to start" in msg
+
+
+def test_journal_of_another_model_is_refused(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    write(path, model, 3)
+    j = Journal(path, "paper", "0123456789abcdef")
+    with pytest.raises(JournalError, match="was written for cell 'paper' model"):
+        recover(Engine(model), j)
+    j = Journal(path, "other", model.digest)
+    with pytest.raises(JournalError, match="this supervisor runs cell 'other'"):
+        recover(Engine(model), j)
