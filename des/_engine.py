@@ -121,8 +121,10 @@ class _SortedIndex:
         return np.where(hit, self.vals[pos], -1)
 
     def add(self, codes, start):
-        keys = np.concatenate((self.keys, codes))
-        vals = np.concatenate((self.vals, np.arange(start, start + codes.size)))
+        # two sorted runs: the stable sort (timsort) merges them in linear time
+        own = np.argsort(codes, kind="stable")
+        keys = np.concatenate((self.keys, codes[own]))
+        vals = np.concatenate((self.vals, start + own))
         order = np.argsort(keys, kind="stable")
         self.keys, self.vals = keys[order], vals[order]
 

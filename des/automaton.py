@@ -84,7 +84,12 @@ class Automaton:
         elif not 0 <= initial < n_states:
             raise ValueError(f"{name}: initial state {initial} out of range 0..{n_states - 1}")
 
-        used = np.unique(arr[:, 1]) if len(arr) else np.zeros(0, dtype=np.int64)
+        if _trusted and alphabet is not None:
+            used = np.zeros(0, dtype=np.int64)  # caller guarantees events ⊆ alphabet
+        elif len(arr):
+            used = np.unique(arr[:, 1])
+        else:
+            used = np.zeros(0, dtype=np.int64)
         if alphabet is None:
             alpha = tuple(int(e) for e in used)
         else:
@@ -255,7 +260,7 @@ class Automaton:
                     event_names=self.event_names, state_names=self.state_names)
         args.update(changes)
         trusted = set(changes) <= {"name", "event_names", "state_names", "marked",
-                                   "controllable", "alphabet"}
+                                   "controllable"}
         return Automaton(**args, _trusted=trusted)
 
     def __repr__(self) -> str:

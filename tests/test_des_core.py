@@ -327,3 +327,127 @@ def test_transfer_line_components():
     assert rows(machines[0]) == [(0, 11, 1), (1, 12, 0), (1, 14, 2), (2, 13, 0)]
     assert machines[0].controllable == (11, 13)
     assert rows(buffers[0]) == [(0, 12, 1), (1, 21, 0)]
+
+
+# --------------------------------------------------------------------- naive reference
+def naive_supcon(G: des.Automaton, E: des.Automaton):
+    """Textbook SUPCON with dicts and sets (slow, obviously correct), TCT numbering."""
+    events = sorted(set(G.alphabet) & set(E.alphabet))
+    unc = [e for e in G.alphabet if e not in G.controllable]
+    start = (G.initial, E.initial)
+    seen, queue, edges = {start}, [start], {}
+    while queue:
+        x = queue.pop(0)
+        edges[x] = []
+        for ev in events:
+            g, e = G.next_state(x[0], ev), E.next_state(x[1], ev)
+            if g is not None and e is not None:
+                edges[x].append((ev, (g, e)))
+                if (g, e) not in seen:
+                    seen.add((g, e))
+                    queue.append((g, e))
+    good = {x for x in seen
+            if not any(G.next_state(x[0], u) is not None
+                       and (u not in E.alphabet or E.next_state(x[1], u) is None) for u in unc)}
+    while True:
+        before = set(good)
+        changed = True
+        while changed:
+            changed = False
+            for x in list(good):
+                if any(ev in unc and y not in good for ev, y in edges[x]):
+                    good.discard(x)
+                    changed = True
+        co = {x for x in good if G.is_marked(x[0]) and E.is_marked(x[1])}
+        changed = True
+        while changed:
+            changed = False
+            for x in good - co:
+                if any(y in co for _, y in edges[x]):
+                    co.add(x)
+                    changed = True
+        good &= co
+        if good == before:
+            break
+    if start not in good:
+        return des.Automaton(0)
+    number, order = {start: 0}, [start]
+    for x in order:
+        for _, y in edges[x]:
+            if y in good and y not in number:
+                number[y] = len(order)
+                order.append(y)
+    tr = [(number[x], ev, number[y]) for x in order for ev, y in edges[x] if y in good]
+    marked = [number[x] for x in order if G.is_marked(x[0]) and E.is_marked(x[1])]
+    return des.Automaton(len(order), tr, marked)
+
+
+def naive_sync(a: des.Automaton, b: des.Automaton):
+    events = sorted(set(a.alphabet) | set(b.alphabet))
+    start = (a.initial, b.initial)
+    number, order, tr = {start: 0}, [start], []
+    for x in order:
+        for ev in events:
+            y = []
+            for comp, s in zip((a, b), x):
+                y.append(comp.next_state(s, ev) if ev in comp.alphabet else s)
+            if None in y:
+                continue
+            y = tuple(y)
+            if y not in number:
+                number[y] = len(order)
+                order.append(y)
+            tr.append((number[x], ev, number[y]))
+    marked = [number[x] for x in order if a.is_marked(x[0]) and b.is_marked(x[1])]
+    return des.Automaton(len(order), tr, marked)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@st.composite
+def automata(draw, events=(0, 1, 2, 3, 5), max_states=5):
+    n = draw(st.integers(1, max_states))
+    alphabet = draw(st.lists(st.sampled_from(events), min_size=1, unique=True))
+    tr = []
+    for s in range(n):
+        for e in alphabet:
+            d = draw(st.one_of(st.none(), st.integers(0, n - 1)))
+            if d is not None:
+                tr.append((s, e, d))
+    marked = draw(st.lists(st.integers(0, n - 1), unique=True))
+    return des.Automaton(n, tr, marked, alphabet=alphabet)
+
+
+@settings(max_examples=150, deadline=None)
+@given(automata(), automata())
+def test_supcon_and_sync_match_a_naive_reference(g, e):
+    sup = des.supcon(g, e)
+    ref = naive_supcon(g, e)
+    assert (sup.n_states, rows(sup), sup.marked.tolist()) == \
+        (ref.n_states, rows(ref), ref.marked.tolist())
+    if sup.n_states:
+        assert des.is_controllable(g, sup) and des.is_nonblocking(sup)
+    s = des.sync(g, e)
+    r = naive_sync(g, e)
+    assert (rows(s), s.marked.tolist()) == (rows(r), r.marked.tolist())
+
+
+@settings(max_examples=100, deadline=None)
+@given(automata(max_states=6))
+def test_minstate_preserves_languages_and_is_minimal(a):
+    m = des.minstate(a)
+    # same languages: the product of a and m in lockstep never disagrees
+    pairs, queue = {(a.initial, m.initial)}, [(a.initial, m.initial)]
+    while queue:
+        x, y = queue.pop()
+        assert a.is_marked(x) == m.is_marked(y)
+        assert a.enabled(x) == m.enabled(y)
+        for ev in a.enabled(x):
+            nxt = (a.next_state(x, ev), m.next_state(y, ev))
+            if nxt not in pairs:
+                pairs.add(nxt)
+                queue.append(nxt)
+    # minimal: minimising again changes nothing, and no two states are equivalent
+    assert des.isomorph(des.minstate(m), m)
+    assert len(set(des.minimize.equivalence_classes(m).tolist())) == m.n_states
