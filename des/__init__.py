@@ -21,3 +21,12 @@ __all__ = [
 ]
 
 # readers, writers and models
+from des.io_errors import ReadError
+from des.io_json import read_json, write_json
+from des.io_ads import read_ads, write_ads
+from des.io_libtct import read_libtct, write_libtct
+from des.io_dot import render, to_dot, write_dot
+from des.explain import Explainer, blocking_string
+
+__all__ += ["ReadError", "read_json", "write_json", "read_ads", "write_ads", "read_libtct",
+            "write_libtct", "to_dot", "write_dot", "render", "Explainer", "blocking_string"]

@@ -1,0 +1,234 @@
+"""`overseer synth MODEL`: compute a cell's supervisor from its model file and report it.
+
+Prints the sizes of plant, specification and supervisor, whether the supervisor is
+nonblocking, the nominal run, and the control data (the controllable events the
+supervisor disables in each state) with a short reason for each; writes the
+supervisor (JSON, TCT .ADS, DOT, SVG) and drawings of the plant, the specification and
+every machine to the output folder.  Stages and their timings go to stderr.
+
+Exit codes: 0 done, 1 no supervisor exists (SUPCON is empty), 2 bad model file or
+arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import des
+from des.explain import Explainer
+from des.io_ads import write_ads
+from des.io_dot import dot_available, render, write_dot
+from des.io_json import write_json
+from des.model import ModelError, load_cell
+
+EXPLAIN_LIMIT = 200_000  # product states above which explanations are skipped
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("model", help="model file (models/NAME.toml) or built-in model name")
+    parser.add_argument("--out", metavar="DIR", help="output folder (default out/<cell>)")
+    parser.add_argument("--explain", action="store_true",
+                        help="explain every disabled event in full (default: one line each)")
+    parser.add_argument("--no-explain", action="store_true",
+                        help="list the control data without reasons")
+    parser.add_argument("--max-draw", type=int, default=400, metavar="N",
+                        help="draw (SVG) only automata with at most N states (default 400)")
+    parser.add_argument("--quiet", action="store_true", help="no progress display")
+
+
+class Progress:
+    """Stage-by-stage progress on stderr; a live elapsed-time line on a terminal."""
+
+    def __init__(self, stream=None, enabled: bool = True):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.live = enabled and getattr(self.stream, "isatty", lambda: False)()
+        self.stage = None
+        self.info = ""
+        self.t0 = 0.0
+        self.n = 0
+        self.stop_event = threading.Event()
+        self.thread = None
+
+    def note(self, *info) -> None:
+        """Callback for the des operations (their `progress` argument)."""
+        self.info = " ".join(str(x) for x in info)
+
+    def start(self, stage: str) -> None:
+        self.n += 1
+        self.stage = stage
+        self.info = ""
+        self.t0 = time.perf_counter()
+        if not self.enabled:
+            return
+        if self.live:
+            self.stop_event.clear()
+            self.thread = threading.Thread(target=self._tick, daemon=True)
+            self.thread.start()
+        else:
+            print(f"[{self.n}] {stage} ...", file=self.stream, flush=True)
+
+    def _tick(self) -> None:
+        while not self.stop_event.wait(0.25):
+            el = time.perf_counter() - self.t0
+            extra = f"  {self.info}" if self.info else ""
+            print(f"\r[{self.n}] {self.stage} ... {el:6.1f} s{extra}\033[K", end="",
+                  file=self.stream, flush=True)
+
+    def done(self, result: str = "") -> float:
+        el = time.perf_counter() - self.t0
+        if self.enabled:
+            if self.thread is not None:
+                self.stop_event.set()
+                self.thread.join()
+                self.thread = None
+                print("\r\033[K", end="", file=self.stream)
+            print(f"[{self.n}] {self.stage}: {el:.3f} s" + (f"  -> {result}" if result else ""),
+                  file=self.stream, flush=True)
+        return el
+
+
+def _size(a) -> str:
+    return f"({a.n_states}, {a.n_transitions})"
+
+
+def run(args) -> int:
+    prog = Progress(enabled=not args.quiet)
+    prog.start(f"load model {args.model}")
+    try:
+        cell = load_cell(args.model)
+    except ModelError as exc:
+        prog.done("invalid")
+        print(f"overseer synth: invalid model: {exc}", file=sys.stderr)
+        return 2
+    prog.done(f"{len(cell.machines)} machines, {len(cell.specs)} specifications, "
+              f"{len(cell.events)} events")
+    cell.progress = prog.note
+
+    prog.start(f"plant G = SYNC({', '.join(cell.machines)})")
+    plant = cell.plant()
+    prog.done(_size(plant))
+    prog.start(f"specification E = MEET of {len(cell.specs)} specifications")
+    spec = cell.spec()
+    prog.done(_size(spec))
+    prog.start("supervisor S = SUPCON(G, E)")
+    sup = cell.supervisor()
+    prog.done(_size(sup))
+    prog.start("checks (nonblocking, controllable, control data)")
+    nonblocking = des.is_nonblocking(sup) if sup.n_states else False
+    controllable = des.is_controllable(plant, sup)
+    condat = {x: tuple(v) for x, v in des.condat(plant, sup).items() if v}
+    prog.done()
+
+    title = f" ({cell.title})" if cell.title else ""
+    print(f"cell {cell.name}{title}: machines {', '.join(cell.machines)}")
+    print(f"plant G = SYNC({', '.join(cell.machines)}): {_size(plant)}")
+    print(f"specification E = MEET({', '.join(cell.specs)}): {_size(spec)}")
+    print(f"supervisor S = SUPCON(G, E): {_size(sup)}")
+
+    explainer = None
+    want_reasons = not args.no_explain
+    if want_reasons or not sup.n_states:
+        prog.start("explanations")
+        explainer = Explainer(plant, spec, specs=cell.specs, supervisor=sup)
+        if len(explainer.p.pairs) > EXPLAIN_LIMIT and sup.n_states:
+            explainer = None
+        prog.done()
+
+    out = Path(args.out) if args.out else Path("out") / cell.name
+    if not sup.n_states:
+        print("S is EMPTY: no controllable, nonblocking behaviour satisfies the specification.")
+        if explainer is not None:
+            print(str(explainer.empty()))
+        _write(cell, plant, spec, sup, {}, out, args, prog, explainer)
+        return 1
+
+    print(f"nonblocking: {'yes' if nonblocking else 'NO'}; controllable: "
+          f"{'yes' if controllable else 'NO (' + str(controllable) + ')'}")
+    try:
+        run_states = cell.nominal_run()
+    except ValueError as exc:
+        print(f"nominal run: not possible: {exc}")
+    else:
+        if run_states is not None:
+            events = cell.nominal if cell.nominal is not None else []
+            how = f"events {' '.join(map(str, events))}" if events else "lowest controllable events"
+            back = ""
+            if events:
+                end = sup.next_state(run_states[-1], events[-1])
+                back = f" -> {end}" if end is not None else ""
+            print(f"nominal run ({how}): {'-'.join(map(str, run_states))}{back}")
+
+    print()
+    print("specifications:")
+    for sid, text in cell.spec_titles.items():
+        print(f"  {sid}: {text}")
+    print()
+    print("control data (controllable events disabled by S, by supervisor state):")
+    if not condat:
+        print("  none: S disables nothing the plant can do")
+    width = max((len(cell.event_label(e)) for evs in condat.values() for e in evs), default=0)
+    for x, evs in condat.items():
+        sname = f" ({sup.state_names[x]})" if sup.state_names else ""
+        print(f"  state {x}{sname}:")
+        for e in evs:
+            label = cell.event_label(e)
+            if explainer is None:
+                print(f"    {label}")
+            elif args.explain:
+                print(f"    {label}: {explainer.why(x, e)}")
+            else:
+                print(f"    {label:<{width}}  {explainer.why(x, e).brief()}")
+    if explainer is None and want_reasons:
+        print("  (reasons skipped: the product G x E is too large to replay)")
+    _write(cell, plant, spec, sup, condat, out, args, prog, explainer)
+    return 0
+
+
+def _write(cell, plant, spec, sup, condat, out: Path, args, prog, explainer) -> None:
+    prog.start(f"write {out}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        written = [write_json(sup, out / "supervisor.json"), write_ads(sup, out / "supervisor.ads")]
+        control = {
+            "cell": cell.name,
+            "supervisor": {"states": sup.n_states, "transitions": sup.n_transitions},
+            "disabled": {str(x): [{"code": e, "name": cell.events[e].name,
+                                   **({"why": explainer.why(x, e).brief()} if explainer else {})}
+                                  for e in evs] for x, evs in condat.items()},
+        }
+        path = out / "control.json"
+        path.write_text(json.dumps(control, indent=1) + "\n", encoding="utf-8")
+        written.append(path)
+        drawings = [("supervisor", sup, f"supervisor S = SUPCON(G, E) of {cell.name}"),
+                    ("plant", plant, f"plant G = SYNC of {cell.name}'s machines"),
+                    ("spec", spec, f"specification E = MEET of {cell.name}'s specifications")]
+        drawings += [(f"machine_{mid}", m, cell.machine_titles.get(mid, mid))
+                     for mid, m in cell.machines.items()]
+        drawings += [(f"spec_{sid}", s, cell.spec_titles.get(sid, sid))
+                     for sid, s in cell.specs.items()]
+        skipped = []
+        can_draw = dot_available()
+        for stem, a, title in drawings:
+            full = f"{title}: {a.n_states} states, {a.n_transitions} transitions"
+            written.append(write_dot(a, out / f"{stem}.dot", title=full))
+            if can_draw and a.n_states <= args.max_draw:
+                written.append(render(written[-1].read_text(), out / f"{stem}.svg"))
+            elif can_draw:
+                skipped.append(stem)
+    except OSError as exc:
+        prog.done("failed")
+        print(f"overseer synth: cannot write to {out}: {exc}", file=sys.stderr)
+        raise SystemExit(1)
+    prog.done(f"{len(written)} files")
+    print()
+    print(f"wrote {out}/: " + " ".join(p.name for p in written))
+    if not dot_available():
+        print("(no SVG drawings: Graphviz's `dot` is not installed; apt-get install graphviz)")
+    elif skipped:
+        print(f"(not drawn, more than {args.max_draw} states: {', '.join(skipped)})")
