@@ -1,0 +1,217 @@
+"""kill -9 of the supervisor process in the middle of a stream of submissions, and restart.
+
+Proves: state and seq come back; no accepted event is lost (every decision a machine
+received is in the journal); none is applied twice (a retransmitted seq gets the original
+decision); the journal's event sequence is a run of the paper's supervisor.  Also: the
+process refuses a corrupted journal (exit 3, precise message) and `--repair` on request.
+"""
+
+from __future__ import annotations
+
+import random
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from services.supervisor.client import SupervisorClient, SupervisorUnreachable
+from services.supervisor.process import REPO, SupervisorProcess
+from test_supervisor_service import NOMINAL, OWNER, PAPER, kind_of
+
+
+class Machines:
+    """Plays the three machines of the paper's nominal delivery, over and over, in order."""
+
+    def __init__(self, client: SupervisorClient):
+        self.client = client
+        self.seqs = {"first_task": 0, "conveyor": 0, "second_task": 0}
+        self.i = 0
+        self.pending: tuple[str, int, int] | None = None  # sent, no reply yet
+        self.accepted: list[tuple[int, str, int, int]] = []  # (supervisor_seq, machine, seq, event)
+        self.duplicates = 0
+
+    def step(self) -> bool:
+        """Submit the next event (or retransmit the pending one); False if unreachable."""
+        if self.pending is None:
+            e = NOMINAL[self.i % len(NOMINAL)]
+            m = OWNER[e]
+            self.seqs[m] += 1
+            self.pending = (m, self.seqs[m], e)
+        m, seq, e = self.pending
+        try:
+            d = self.client.submit(m, e, kind_of(e), seq=seq)
+        except SupervisorUnreachable:
+            return False
+        assert d.accepted, d.reason
+        if self.accepted and d.supervisor_seq <= self.accepted[-1][0]:
+            self.duplicates += 1  # must never happen: an old decision for a new submission
+        self.accepted.append((d.supervisor_seq, m, seq, e))
+        self.pending = None
+        self.i += 1
+        return True
+
+
+def journal_events(path) -> list[tuple[int, str, int, int]]:
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        return [tuple(r) for r in db.execute(
+            "SELECT seq, machine, mseq, event FROM journal WHERE kind = 'event' ORDER BY seq")]
+    finally:
+        db.close()
+
+
+def test_kill_9_mid_stream_loses_nothing_and_applies_nothing_twice(router, tmp_path):
+    journal = tmp_path / "journal.sqlite"
+    rng = random.Random(4)
+    with router.session() as session:
+        client = SupervisorClient(session, "paper", timeout=0.5)
+        machines = Machines(client)
+        kills = 0
+        for round_ in range(3):
+            sup = SupervisorProcess(router.endpoint, journal, extra=["--rate-limit", "0", "--snapshot-every", "25"])
+            try:
+                sup.wait_ready(session)
+                if round_:
+                    st = client.state()
+                    # resumed at the last acknowledged decision, or one after it if the
+                    # in-flight submission was committed just before the kill
+                    last = machines.accepted[-1][0]
+                    assert st.seq in (last, last + 1)
+                stop_at = time.monotonic() + rng.uniform(0.4, 0.9)
+                killer = threading.Timer(stop_at - time.monotonic(), sup.kill)
+                killer.start()
+                while machines.step():
+                    pass
+                killer.join()
+                kills += 1
+                assert sup.proc.returncode == -9
+            finally:
+                sup.close()
+        # one more run to finish cleanly and look at the result
+        sup = SupervisorProcess(router.endpoint, journal, extra=["--rate-limit", "0"])
+        try:
+            sup.wait_ready(session)
+            while machines.pending is not None or machines.i % len(NOMINAL):
+                assert machines.step()
+            st = client.state()
+            log = client.log(limit=10**6)
+        finally:
+            client.close()
+            assert sup.stop() == 0
+            sup.close()
+    assert kills == 3
+    assert machines.duplicates == 0
+    recorded = journal_events(journal)
+    # nothing lost, nothing twice: the journal holds exactly the acknowledged decisions
+    assert recorded == machines.accepted
+    assert [e.supervisor_seq for e in log] == list(range(1, len(recorded) + 1))
+    assert len({(m, s) for _, m, s, _ in recorded}) == len(recorded)
+    # and it is a run of the paper's supervisor, ending back in its initial state
+    state = 0
+    for _, _, _, e in recorded:
+        state = PAPER[state][e]
+    assert state == st.state == 0 and st.seq == len(recorded)
+    assert len(recorded) > 27, f"the stream was too short to mean much ({len(recorded)} events)"
+
+
+def test_retransmission_after_restart_returns_the_original_decision(router, tmp_path):
+    journal = tmp_path / "journal.sqlite"
+    with router.session() as session:
+        client = SupervisorClient(session, "paper", timeout=2)
+        sup = SupervisorProcess(router.endpoint, journal)
+        try:
+            sup.wait_ready(session)
+            first = client.submit("first_task", 1, seq=7)
+            assert first.accepted
+            sup.kill()
+        finally:
+            sup.close()
+        sup = SupervisorProcess(router.endpoint, journal)
+        try:
+            sup.wait_ready(session)
+            again = client.submit("first_task", 1, seq=7)
+            assert again == first
+            st = client.state()
+            assert st.seq == 1 and st.state == 1 and st.seqs["first_task"] == 7
+            assert client.submit("first_task", 1, seq=6).code == "replay"
+        finally:
+            client.close()
+            sup.close()
+
+
+def _run_cli(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_corrupted_journal_refused_by_the_process_and_repaired_on_request(router, tmp_path):
+    journal = tmp_path / "journal.sqlite"
+    with router.session() as session:
+        client = SupervisorClient(session, "paper", timeout=2)
+        sup = SupervisorProcess(router.endpoint, journal)
+        try:
+            sup.wait_ready(session)
+            for e in NOMINAL[:5]:
+                assert client.submit(OWNER[e], e).accepted
+        finally:
+            client.close()
+            sup.stop()
+            sup.close()
+    assert _run_cli("supervisor", "verify", "--journal", str(journal)).returncode == 0
+    db = sqlite3.connect(journal)
+    db.execute("DROP TRIGGER journal_no_update")
+    db.execute("UPDATE journal SET body = substr(body, 1, length(body) - 4) WHERE seq = 5")  # a torn row
+    db.commit()
+    db.close()
+    res = _run_cli("supervisor", "--connect", router.endpoint, "--journal", str(journal))
+    assert res.returncode == 3, res.stdout + res.stderr
+    assert "is corrupted at entry 5: hash chain mismatch" in res.stderr
+    assert "the last good entry is 4" in res.stderr
+    res = _run_cli("supervisor", "verify", "--journal", str(journal))
+    assert res.returncode == 3 and "corrupted at entry 5" in res.stderr
+    with router.session() as session:
+        sup = SupervisorProcess(router.endpoint, journal, extra=["--repair"])
+        client = SupervisorClient(session, "paper", timeout=2)
+        try:
+            sup.wait_ready(session)
+            st = client.state()
+            assert st.seq == 4 and st.state == 5  # entries 1..4 (1, 3, 5, 19): the belt is moving
+        finally:
+            client.close()
+            sup.stop()
+            sup.close()
+    assert "journal repaired: dropped entries 5..5" in sup.output()
+
+
+def test_submit_and_state_commands(router, tmp_path):
+    journal = tmp_path / "journal.sqlite"
+    with router.session() as session:
+        sup = SupervisorProcess(router.endpoint, journal)
+        try:
+            sup.wait_ready(session)
+            ok = _run_cli("submit", "--cell", "paper", "--connect", router.endpoint,
+                          "--machine", "first_task", "--event", "first goal started")
+            assert ok.returncode == 0 and '"accepted":true' in ok.stdout
+            no = _run_cli("submit", "--connect", router.endpoint, "--machine", "conveyor", "--event", "19")
+            assert no.returncode == 1 and '"code":"disabled"' in no.stdout
+            rep = _run_cli("submit", "--connect", router.endpoint, "--machine", "first_task",
+                           "--event", "0", "--report")
+            assert rep.returncode == 0
+            st = _run_cli("state", "--cell", "paper", "--connect", router.endpoint)
+            assert st.returncode == 0
+            import json
+            state = json.loads(st.stdout)
+            assert state["state"] == 2 and state["machine_states"]["first_task"] == "Fail"
+            reset = _run_cli("supervisor", "reset", "--cell", "paper", "--connect", router.endpoint,
+                             "--reason", "test")
+            assert reset.returncode == 0 and '"accepted":true' in reset.stdout
+            log = _run_cli("state", "--connect", router.endpoint, "--log")
+            assert [json.loads(x)["kind"] for x in log.stdout.splitlines()] == ["event", "event", "reset"]
+        finally:
+            sup.stop()
+            sup.close()
+    down = _run_cli("state", "--connect", router.endpoint, "--timeout", "1")
+    assert down.returncode == 1 and "no reply from the supervisor" in down.stderr
