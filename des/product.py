@@ -61,13 +61,16 @@ def global_tables(automata: Sequence[Automaton], events: Sequence[int]) -> list[
 
 def automaton_from_exploration(ex: Exploration, events: Sequence[int],
                                marked_mask: np.ndarray, keep: np.ndarray | None = None,
+                               numbering: str = "bfs",
                                **kwargs) -> tuple[Automaton, np.ndarray]:
     """Build the result automaton of an exploration (optionally only states in `keep`).
 
     Returns the automaton and the exploration index of each of its states. With
-    `keep`, the kept states reachable from state 0 are renumbered in TCT order.
+    `keep`, the kept states reachable from state 0 are renumbered: in BFS order
+    of the kept subgraph (``numbering="bfs"``), or in their exploration order
+    (``numbering="index"``: the order of the product they were cut from).
     """
-    from des._engine import bfs_order, gather_edges
+    from des._engine import bfs_mask, bfs_order, gather_edges
     events = np.asarray(events, dtype=np.int64)
     if keep is None:
         order = np.arange(ex.n_states, dtype=np.int64)
@@ -77,8 +80,14 @@ def automaton_from_exploration(ex: Exploration, events: Sequence[int],
         dst = ex.dst.astype(np.int64)
         cols = ex.cols
     else:
-        order = bfs_order(ex.indptr, ex.dst, 0, allowed=keep) if ex.n_states else \
-            np.zeros(0, dtype=np.int64)
+        if not ex.n_states or not keep[0]:
+            order = np.zeros(0, dtype=np.int64)
+        elif numbering == "bfs":
+            order = bfs_order(ex.indptr, ex.dst, 0, allowed=keep)
+        elif numbering == "index":
+            order = np.flatnonzero(bfs_mask(ex.indptr, ex.dst, [0], allowed=keep))
+        else:
+            raise ValueError(f"unknown numbering {numbering!r} (use 'bfs' or 'index')")
         number = np.full(ex.n_states, -1, dtype=np.int64)
         number[order] = np.arange(order.size)
         pos = gather_edges(ex.indptr, order)

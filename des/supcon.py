@@ -31,7 +31,8 @@ __all__ = ["supcon"]
 
 
 def supcon(plant: Automaton, spec: Automaton, *, with_states: bool = False,
-           name: str | None = None, progress: Callable[[str], None] | None = None):
+           name: str | None = None, progress: Callable[[str], None] | None = None,
+           numbering: str = "bfs"):
     """TCT SUPCON(plant, spec).
 
     Controllability of events is the plant's (`plant.controllable`); a shared
@@ -39,7 +40,15 @@ def supcon(plant: Automaton, spec: Automaton, *, with_states: bool = False,
     alphabet and controllable events are the plant's. With ``with_states=True``
     returns ``(supervisor, plant_states)``: the plant state behind each
     supervisor state (int64 array).
+
+    ``numbering="bfs"`` (default) numbers the supervisor in BFS order of its own
+    graph (events by increasing code). ``numbering="tct"`` reproduces TCT's own
+    numbering exactly: the order of the states in the full product MEET(G, E),
+    with the removed states squeezed out; it needs the whole product, bad states
+    expanded too, so it is slower and uses more memory.
     """
+    if numbering not in ("bfs", "tct"):
+        raise ValueError(f"supcon: unknown numbering {numbering!r} (use 'bfs' or 'tct')")
     for which, a in (("plant", plant), ("spec", spec)):
         if not isinstance(a, Automaton):
             raise TypeError(f"supcon: {which} must be an Automaton, got {type(a).__name__}")
@@ -84,7 +93,15 @@ def supcon(plant: Automaton, spec: Automaton, *, with_states: bool = False,
 
     ex = explore([plant.n_states, spec.n_states], [t_plant, t_spec],
                  [[0, 1]] * len(events), [plant.initial, spec.initial],
-                 prune=prune if unc else None, progress=explored)
+                 prune=prune if unc and numbering == "bfs" else None, progress=explored)
+    if numbering == "tct" and unc:
+        # the full product was explored; mark the immediately bad states now
+        bad0 = np.zeros(ex.n_states, dtype=bool)
+        for lo in range(0, ex.n_states, 1 << 20):
+            part = ex.codes[lo:lo + (1 << 20)]
+            bad0[lo:lo + part.size] = prune([ex.component_states(0, part),
+                                             ex.component_states(1, part)])
+        ex.pruned = bad0
     n = ex.n_states
     g_of = ex.component_states(0)
     s_of = ex.component_states(1)
@@ -126,7 +143,9 @@ def supcon(plant: Automaton, spec: Automaton, *, with_states: bool = False,
     del rptr, rsrc, uptr, usrc
     if not good[0]:
         return empty()
-    sup, order = automaton_from_exploration(ex, events, marked, keep=good, **kwargs)
+    sup, order = automaton_from_exploration(
+        ex, events, marked, keep=good, numbering="bfs" if numbering == "bfs" else "index",
+        **kwargs)
     say(f"supervisor: {sup.n_states} states, {sup.n_transitions} transitions")
     if with_states:
         return sup, g_of[order].astype(np.int64)

@@ -277,6 +277,7 @@ def test_paper_figures():
     cd = des.condat(plant, sup)
     assert cd[4] == (1, 21) and cd[7] == (1, 19)
     assert des.isomorph(des.minstate(sup), sup)
+    assert rows(des.supcon(plant, spec, numbering="tct")) == rows(sup)  # as TCT numbers it
 
 
 # --------------------------------------------------------------------- references
@@ -319,6 +320,9 @@ def test_transfer_line_agrees_with_libfaudes_and_tct(n, tmp_path, monkeypatch):
     tct = des.Automaton(pitct.statenum("SUP"), [t[:3] for t in pitct.trans("SUP")],
                         pitct.marker("SUP"))
     assert des.isomorph(sup, tct)
+    # numbering="tct" reproduces TCT's own numbering, not only its structure
+    exact = des.supcon(plant, spec, numbering="tct")
+    assert rows(exact) == rows(tct) and exact.marked.tolist() == tct.marked.tolist()
 
 
 def test_transfer_line_components():
@@ -330,12 +334,15 @@ def test_transfer_line_components():
 
 
 # --------------------------------------------------------------------- naive reference
-def naive_supcon(G: des.Automaton, E: des.Automaton):
-    """Textbook SUPCON with dicts and sets (slow, obviously correct), TCT numbering."""
+def naive_supcon(G: des.Automaton, E: des.Automaton, numbering="bfs"):
+    """Textbook SUPCON with dicts and sets (slow, obviously correct).
+
+    numbering "bfs": BFS of the result; "tct": order in the full product."""
     events = sorted(set(G.alphabet) & set(E.alphabet))
     unc = [e for e in G.alphabet if e not in G.controllable]
     start = (G.initial, E.initial)
     seen, queue, edges = {start}, [start], {}
+    product_order = queue[:]
     while queue:
         x = queue.pop(0)
         edges[x] = []
@@ -346,6 +353,7 @@ def naive_supcon(G: des.Automaton, E: des.Automaton):
                 if (g, e) not in seen:
                     seen.add((g, e))
                     queue.append((g, e))
+                    product_order.append((g, e))
     good = {x for x in seen
             if not any(G.next_state(x[0], u) is not None
                        and (u not in E.alphabet or E.next_state(x[1], u) is None) for u in unc)}
@@ -377,6 +385,9 @@ def naive_supcon(G: des.Automaton, E: des.Automaton):
             if y in good and y not in number:
                 number[y] = len(order)
                 order.append(y)
+    if numbering == "tct":
+        order = [x for x in product_order if x in number]
+        number = {x: i for i, x in enumerate(order)}
     tr = [(number[x], ev, number[y]) for x in order for ev, y in edges[x] if y in good]
     marked = [number[x] for x in order if G.is_marked(x[0]) and E.is_marked(x[1])]
     return des.Automaton(len(order), tr, marked)
@@ -428,6 +439,8 @@ def test_supcon_and_sync_match_a_naive_reference(g, e):
         (ref.n_states, rows(ref), ref.marked.tolist())
     if sup.n_states:
         assert des.is_controllable(g, sup) and des.is_nonblocking(sup)
+    tct, ref_tct = des.supcon(g, e, numbering="tct"), naive_supcon(g, e, "tct")
+    assert (rows(tct), tct.marked.tolist()) == (rows(ref_tct), ref_tct.marked.tolist())
     s = des.sync(g, e)
     r = naive_sync(g, e)
     assert (rows(s), s.marked.tolist()) == (rows(r), r.marked.tolist())
