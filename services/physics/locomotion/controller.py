@@ -201,7 +201,7 @@ class LocomotionController:
         yaw = self._euler(rot)[0] if yaw is None else float(yaw)
         stand = self.stand_joints()
         if ground is None:
-            ground = self.terrain.height(x, y, pos[2] + 0.3, static_only=True)
+            ground = self.terrain.height(x, y, pos[2] + 0.3)
         feet_z = -self.kin.feet(stand)[:, 2].mean() + self.foot_radius
         q = data.qpos
         q[self.qadr:self.qadr + 3] = (x, y, ground + feet_z + 0.005)

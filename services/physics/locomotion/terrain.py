@@ -2,7 +2,8 @@
 
 This is the controller's "local awareness": it asks the world for the surface height at
 a point by casting a ray straight down, ignoring the robot's own geoms (geom group 2,
-see models/robots/quadruped.xml).  Foothold selection moves a planned foothold along the
+see models/robots/quadruped.xml) and anything that is not part of the static building
+(a box, a rolling belt).  Foothold selection moves a planned foothold along the
 walking direction to the nearest spot whose surroundings are flat, so that feet land on
 stair treads and not on their edges.
 """
@@ -26,9 +27,10 @@ class HeightMap:
         self._pnt = np.zeros(3)
 
     def height(self, x: float, y: float, from_z: float, default: float = 0.0,
-               static_only: bool = False) -> float:
-        """Surface height below (x, y), looking down from `from_z`.  With `static_only`,
-        surfaces of moving bodies (a box, ...) are looked through: only the building."""
+               static_only: bool = True) -> float:
+        """Surface height below (x, y), looking down from `from_z`.  With `static_only`
+        (the default) surfaces of moving bodies are looked through, only the building
+        counts: the box on the tray can overhang the front feet (nose down on stairs)."""
         z = from_z
         for _ in range(8):
             self._pnt[0], self._pnt[1], self._pnt[2] = x, y, z
