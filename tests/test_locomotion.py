@@ -283,3 +283,19 @@ def test_climbs_the_cells_real_staircase_with_the_box():
     assert not s["fallen"]
     assert abs(s["z"] - (head[2] + STAND_HEIGHT)) < 0.03 and abs(s["pitch"]) < 0.05
     assert abs(rel[0]) < 0.07 and abs(rel[1]) < 0.05 and 0.19 < rel[2] < 0.23
+
+
+def test_walks_down_the_stairs_with_the_box():
+    model, data, ctl = make(stairs=STAIRS, box=True)
+    ctl.reset_pose(data, STAIRS.end_x + 0.6, 0.0, math.pi, ground=STAIRS.top)
+    place_box_on_tray(model, data, ctl)
+    ctl.set_command(BodyCommand(vx=0.25, mode="walk"))
+    box_ok = True
+    while data.time < 30.0 and not ctl.fallen and data.xpos[ctl.trunk][0] > STAIRS.start_x - 0.8:
+        ctl.step()
+        mujoco.mj_step(model, data)
+        box_ok = box_ok and box_on_tray(model, data, ctl)
+    s = run(model, data, ctl, 2.0, BodyCommand(mode="stand"))
+    print(f"down the stairs: x={s['x']:.2f} z={s['z']:.3f} in {data.time:.1f} s, box kept {box_ok}")
+    assert not s["fallen"] and box_ok and box_on_tray(model, data, ctl)
+    assert s["x"] < STAIRS.start_x - 0.5 and abs(s["z"] - STAND_HEIGHT) < 0.03
