@@ -322,17 +322,21 @@ class LocomotionController:
             target_w = float(np.clip(cmd.wz, -MAX_YAW_RATE, MAX_YAW_RATE))
         else:
             target_v, target_w = np.zeros(2), 0.0
+        if cmd.mode == "lie":
+            h_target = LIE_HEIGHT
+        else:
+            h_target = STAND_HEIGHT if cmd.height is None else float(cmd.height)
+        if self.clock.running:  # never crouch below walking height while stepping
+            h_target = max(h_target, MIN_HEIGHT)
+        elif abs(self.h_ref - h_target) > 0.03:  # stand up (or crouch) first, then walk
+            target_v, target_w = np.zeros(2), 0.0
+        self.h_ref = _approach(self.h_ref, h_target, HEIGHT_RATE * dt)
         dv = target_v - self.v_ref
         n = np.hypot(*dv)
         if n > MAX_ACCEL * dt:
             dv *= MAX_ACCEL * dt / n
         self.v_ref = self.v_ref + dv
         self.wz_ref = _approach(self.wz_ref, target_w, MAX_YAW_ACCEL * dt)
-        if cmd.mode == "lie":
-            h_target = LIE_HEIGHT
-        else:
-            h_target = STAND_HEIGHT if cmd.height is None else float(cmd.height)
-        self.h_ref = _approach(self.h_ref, h_target, HEIGHT_RATE * dt)
 
         # -- gait clock: run while asked to move, stop with all feet down once at rest
         moving = np.hypot(*target_v) > 1e-3 or abs(target_w) > 1e-3 or np.hypot(*self.v_ref) > 1e-3 \
