@@ -15,16 +15,18 @@
       bodies:     {L}_hip, {L}_thigh, {L}_calf, {L}_foot;  sites {L}_foot_site
     torque limits ......... hip 44 N m, thigh 44 N m, calf 55 N m (forcerange)
     standing .............. trunk centre 0.38 m, tray top 0.44 m
-                            joints (hip, thigh, calf) ~ (0, 0.83, -1.55)
+                            joints (hip, thigh, calf) = (0, 0.78, -1.56), feet under the hips
     lying (docking) ....... trunk centre 0.20 m, tray top 0.26 m  == DOCK_TRAY_HEIGHT
                             (services/physics/locomotion/controller.py); rims 0.02 m above that
+                            joints (0, 1.21, -2.43)
     tray .................. geom `tray`, top surface 0.06 m above the trunk centre,
                             inner area 0.40 x 0.36 m, rims 0.02 m high, friction 1.0
     IMU ................... site `imu`; sensors trunk_quat, trunk_gyro, trunk_acc
     foot contacts ......... touch sensors {L}_foot_touch
   Collisions: every robot geom has contype=1 conaffinity=0 (no self-collision, but it
   collides with world geoms that keep the default conaffinity=1).  All robot geoms are in
-  geom group 2: terrain height rays exclude group 2, so keep terrain and boxes out of it.
+  geom group 2: terrain height rays exclude group 2 (and every body not welded to the
+  world), so keep terrain out of group 2.
   Attaching: MjSpec frame.attach_body(spec.body("trunk"), prefix, "") keeps radian ranges
   (checked with a degree-default parent); trunk spawns 0.40 m above the frame.
   Options: timestep 0.002, implicitfast.  When attaching into a world, use the same
