@@ -9,28 +9,87 @@ from des.reach import reachable, subautomaton
 __all__ = ["minstate", "equivalence_classes"]
 
 
-def equivalence_classes(a: Automaton) -> np.ndarray:
-    """Class id of each state under language equivalence (Moore refinement).
+# Moore rounds before switching to Hopcroft (deep automata, e.g. long chains,
+# need as many Moore rounds as their longest shortest distinguishing string).
+MOORE_ROUNDS = 32
+
+
+def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
+    """Class id of each state under language equivalence.
 
     Two states are equivalent when they agree on marking, on which events are
-    defined, and their successors are equivalent; classes refine the marking
-    partition until stable, each round vectorised over states and events.
+    defined, and their successors are equivalent. ``method="moore"`` refines the
+    marking partition in rounds vectorised over states and events;
+    ``"hopcroft"`` runs Hopcroft's algorithm (smaller-half splitting);
+    ``"auto"`` does Moore rounds and finishes with Hopcroft if they have not
+    converged after `MOORE_ROUNDS`.
     """
+    if method not in ("auto", "moore", "hopcroft"):
+        raise ValueError(f"unknown method {method!r} (use 'auto', 'moore' or 'hopcroft')")
     n = a.n_states
     tab = a.table
     cls = a.marked_mask.astype(np.int64)
+    if n == 0:
+        return cls
     n_cls = int(np.unique(cls).size)
-    while True:
+    rounds = 0
+    while method != "hopcroft":
+        if method == "auto" and rounds >= MOORE_ROUNDS:
+            break
+        rounds += 1
         key = cls.copy()
         for k in range(tab.shape[1]):
             succ = tab[:, k]
             sc = np.where(succ >= 0, cls[np.maximum(succ, 0)], -1) + 1
             _, key = np.unique(key * (n + 1) + sc, return_inverse=True)
-        new_n = int(key.max()) + 1 if n else 0
+        new_n = int(key.max()) + 1
         cls = key.astype(np.int64)
         if new_n == n_cls:
             return cls
         n_cls = new_n
+    return _hopcroft(tab, cls)
+
+
+def _hopcroft(tab: np.ndarray, cls: np.ndarray) -> np.ndarray:
+    """Hopcroft refinement of the partition `cls` (any partition coarser than the
+    result) of the automaton completed with a sink for undefined transitions."""
+    n, n_ev = tab.shape
+    sink = n
+    succ = np.where(tab >= 0, tab, sink)
+    preds = []
+    for k in range(n_ev):
+        col = np.concatenate((succ[:, k], [sink]))
+        order = np.argsort(col, kind="stable")
+        ptr = np.searchsorted(col[order], np.arange(n + 2))
+        preds.append((ptr.tolist(), order.tolist()))
+    _, first = np.unique(cls, return_inverse=True)
+    block_of = first.tolist() + [int(first.max()) + 1]
+    blocks: list[set[int]] = [set() for _ in range(block_of[-1] + 1)]
+    for state, b in enumerate(block_of):
+        blocks[b].add(state)
+    work = {(b, k) for b in range(len(blocks)) for k in range(n_ev)}
+    while work:
+        b, k = work.pop()
+        ptr, order = preds[k]
+        touched: dict[int, set[int]] = {}
+        for y in blocks[b]:
+            for p in order[ptr[y]:ptr[y + 1]]:
+                touched.setdefault(block_of[p], set()).add(p)
+        for c, part in touched.items():
+            if len(part) == len(blocks[c]):
+                continue
+            new = len(blocks)
+            blocks[c] -= part
+            blocks.append(part)
+            for p in part:
+                block_of[p] = new
+            for j in range(n_ev):
+                if (c, j) in work:
+                    work.add((new, j))
+                else:
+                    work.add((new, j) if len(part) <= len(blocks[c]) else (c, j))
+    _, out = np.unique(np.asarray(block_of[:n]), return_inverse=True)
+    return out.astype(np.int64)
 
 
 def minstate(a: Automaton, *, name: str | None = None) -> Automaton:

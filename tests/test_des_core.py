@@ -137,6 +137,15 @@ def test_minstate_merges_equivalent_states_only():
     assert des.minstate(c).n_states == 1
 
 
+def test_minstate_of_a_deep_cycle_uses_hopcroft_and_finds_the_period():
+    # marked every 50 states on a 200-cycle: distinguishing strings up to length 49,
+    # more than the Moore rounds allowed before Hopcroft takes over
+    cyc = des.Automaton(200, [(i, 1, (i + 1) % 200) for i in range(200)],
+                        marked=list(range(0, 200, 50)))
+    m = des.minstate(cyc)
+    assert (m.n_states, m.n_transitions, m.marked.tolist()) == (50, 50, [0])
+
+
 def test_isomorph_ignores_numbering():
     a = des.Automaton(3, [(0, 1, 1), (1, 2, 2), (2, 3, 0)], marked=[2])
     b = des.Automaton(3, [(2, 1, 0), (0, 2, 1), (1, 3, 2)], marked=[1], initial=2)
@@ -464,3 +473,7 @@ def test_minstate_preserves_languages_and_is_minimal(a):
     # minimal: minimising again changes nothing, and no two states are equivalent
     assert des.isomorph(des.minstate(m), m)
     assert len(set(des.minimize.equivalence_classes(m).tolist())) == m.n_states
+    # Moore and Hopcroft find the same partition
+    mo = des.minimize.equivalence_classes(a, "moore").tolist()
+    ho = des.minimize.equivalence_classes(a, "hopcroft").tolist()
+    assert len(set(zip(mo, ho))) == len(set(mo)) == len(set(ho))
