@@ -1,0 +1,342 @@
+"""SE(2) path planning with OMPL over a TraversabilityMap.
+
+The state validity checker is one lookup in the footprint-free grid of the state's yaw
+bin; the motion validator samples a segment at half a cell and a fraction of a yaw bin,
+checks every sample's footprint (vectorised) and refuses any height jump between
+consecutive samples above the robot's climbable step, so stairs are usable and walls are
+not.  The planner is BIT* (asymptotically optimal) under a time budget, stopped early
+once its path is within `good_enough` of the map's lower bound (the any-angle grid
+reference); then OMPL's path simplifier and a final check of every waypoint and segment.
+Failures carry a code and a sentence: see REASONS.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.planner import reference
+from services.planner.heightmap import TraversabilityMap
+
+#: failure codes of a plan (the `code` of a PlanReply), each with what it means
+REASONS = {
+    "bad_budget": "budget_s is not a positive number of seconds",
+    "start_outside_map": "the start is outside the map's extent",
+    "goal_outside_map": "the goal is outside the map's extent",
+    "start_in_obstacle": "the robot's footprint at the start overlaps a wall, an edge or a drop",
+    "goal_in_obstacle": "the robot's footprint at the goal overlaps a wall, an edge or a drop at every yaw",
+    "unreachable": "the goal's free region is not connected to the start's",
+    "timeout": "no path found within the time budget",
+    "internal": "a planner fault (a path that failed its own final check); please report",
+}
+
+
+class PlanFailure(Exception):
+    def __init__(self, code: str, detail: str):
+        super().__init__(f"{code}: {detail}")
+        self.code = code
+        self.detail = detail
+
+
+@dataclass
+class Waypoint:
+    x: float
+    y: float
+    z: float
+    yaw: float
+
+
+@dataclass
+class PlanResult:
+    ok: bool
+    waypoints: list[Waypoint] = field(default_factory=list)
+    length: float = 0.0          # planar (x, y) length of the path, m
+    code: str = ""
+    reason: str = ""
+    plan_s: float = 0.0          # wall time of the whole query
+    solve_s: float = 0.0         # of which inside OMPL's solve
+    reference_length: float = 0.0  # the any-angle grid lower bound used to stop early
+
+    @classmethod
+    def failure(cls, code: str, detail: str, t0: float) -> "PlanResult":
+        return cls(ok=False, code=code, reason=f"{code}: {detail}", plan_s=time.perf_counter() - t0)
+
+
+_ENDS = np.array([0.0, 1.0])
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class Planner:
+    """Plans on one map; reuse it across queries (the OMPL space is rebuilt per query,
+    the map arrays are shared)."""
+
+    def __init__(self, tmap: TraversabilityMap, *, waypoint_spacing: float = 0.2,
+                 good_enough: float = 1.05, yaw_weight: float = 0.3, slice_s: float = 0.05):
+        self.map = tmap
+        self.spacing = waypoint_spacing
+        self.good_enough = good_enough
+        self.yaw_weight = yaw_weight
+        self.slice_s = slice_s
+        self.labels = reference.components(tmap)
+        self.graph = reference.GridGraph(tmap)
+        self._free = tmap.free
+        self._height = tmap.height
+        self._climb = tmap.params.robot.climb
+        self._bin_width = math.pi / tmap.params.yaw_bins
+
+    # --- validity (used by OMPL and by the final check) ---------------------------------
+    def state_valid(self, x: float, y: float, yaw: float) -> bool:
+        m = self.map
+        i = math.floor((x - m.x0) / m.resolution)
+        j = math.floor((y - m.y0) / m.resolution)
+        ny, nx = m.shape
+        if not (0 <= i < nx and 0 <= j < ny):
+            return False
+        k = int(round((yaw % math.pi) / self._bin_width)) % m.params.yaw_bins
+        return bool(self._free[k, j, i])
+
+    def segment_cells(self, a: tuple[float, float, float], b: tuple[float, float, float]):
+        """(yaw bin, row, col) of every (cell, yaw bin) pair the straight SE(2) motion a -> b
+        passes (yaw the short way round), in order, or None if it leaves the grid.
+
+        Exact: the ends, and the midpoint of every interval between two crossings of a
+        grid line or a yaw-bin boundary, so a piece of a valid segment is valid too (the
+        waypoints of a densified path stay valid).  Lean numpy: this runs thousands of
+        times per plan."""
+        m = self.map
+        res, w = m.resolution, self._bin_width
+        ny, nx = m.shape
+        fx0, fy0 = (a[0] - m.x0) / res, (a[1] - m.y0) / res
+        fx1, fy1 = (b[0] - m.x0) / res, (b[1] - m.y0) / res
+        if not (0 <= fx0 < nx and 0 <= fx1 < nx and 0 <= fy0 < ny and 0 <= fy1 < ny):
+            return None  # the grid is convex: inside at both ends means inside all along
+        dyaw = _wrap(b[2] - a[2])
+        parts = [_ENDS]
+        for p0, p1 in ((fx0, fx1), (fy0, fy1)):
+            if p1 != p0:
+                lo, hi = (p0, p1) if p0 < p1 else (p1, p0)
+                k = np.arange(math.ceil(lo), math.floor(hi) + 1)
+                if k.size:
+                    parts.append((k - p0) / (p1 - p0))
+        g0 = a[2] / w - 0.5
+        if dyaw != 0.0:
+            g1 = g0 + dyaw / w
+            lo, hi = (g0, g1) if g0 < g1 else (g1, g0)
+            k = np.arange(math.ceil(lo), math.floor(hi) + 1)
+            if k.size:
+                parts.append((k - g0) / (g1 - g0))
+        if len(parts) == 1:
+            t = _ENDS
+        else:
+            t = np.concatenate(parts)
+            t.sort()
+            t = np.clip(t, 0.0, 1.0, out=t)
+            mid = 0.5 * (t[1:] + t[:-1])
+            t = np.concatenate([t, mid])
+            t.sort()
+        i = (fx0 + (fx1 - fx0) * t).astype(np.int64)
+        j = (fy0 + (fy1 - fy0) * t).astype(np.int64)
+        yaw = a[2] + dyaw * t
+        kbin = np.rint(np.mod(yaw, math.pi) / w).astype(np.int64) % m.params.yaw_bins
+        return kbin, j, i
+
+    def segment_samples(self, a, b):
+        """Poses (x, y, yaw arrays) at the cell/bin pairs of `segment_cells` (for drawing
+        and tests)."""
+        cells = self.segment_cells(a, b)
+        if cells is None:
+            return None
+        _, j, i = cells
+        x, y = self.map.centre(j, i)
+        return x, y, cells[0] * self._bin_width
+
+    def motion_valid(self, a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
+        """Every footprint along a -> b fits, and no height jump between consecutive cells
+        on the way exceeds the climbable step."""
+        cells = self.segment_cells(a, b)
+        if cells is None:
+            return False
+        k, j, i = cells
+        if not self._free[k, j, i].all():
+            return False
+        z = self._height[j, i]
+        return bool(np.all(np.abs(np.diff(z)) <= self._climb))
+
+    # --- planning ----------------------------------------------------------------------
+    def plan(self, start: tuple[float, float, float | None], goal: tuple[float, float, float | None],
+             budget_s: float) -> PlanResult:
+        t0 = time.perf_counter()
+        try:
+            return self._plan(start, goal, budget_s, t0)
+        except PlanFailure as f:
+            return PlanResult.failure(f.code, f.detail, t0)
+
+    def _check_end(self, what: str, p: tuple[float, float, float | None], toward: tuple[float, float]):
+        """Validate one end; return the yaws to use (given yaw, or all free yaw bins ordered
+        by closeness to the heading toward the other end)."""
+        x, y, yaw = p
+        m = self.map
+        if not (math.isfinite(x) and math.isfinite(y)) or not m.contains(x, y):
+            xmin, xmax, ymin, ymax = m.extent
+            raise PlanFailure(f"{what}_outside_map",
+                              f"{what} ({x:.3f}, {y:.3f}) is outside the map "
+                              f"x in [{xmin:.2f}, {xmax:.2f}), y in [{ymin:.2f}, {ymax:.2f})")
+        if yaw is not None:
+            if not self.state_valid(x, y, yaw):
+                raise PlanFailure(f"{what}_in_obstacle",
+                                  f"the footprint at {what} ({x:.3f}, {y:.3f}, yaw {yaw:.2f}) overlaps "
+                                  f"a wall, an edge or a drop{self._nearest_hint(x, y)}")
+            return [yaw]
+        heading = math.atan2(toward[1] - y, toward[0] - x)
+        bins = np.arange(m.params.yaw_bins)
+        yaws = bins * self._bin_width
+        ok = [float(a) for a in yaws if self.state_valid(x, y, a)]
+        if not ok:
+            raise PlanFailure(f"{what}_in_obstacle",
+                              f"the footprint at {what} ({x:.3f}, {y:.3f}) overlaps a wall, an edge or "
+                              f"a drop at every yaw{self._nearest_hint(x, y)}")
+        # a yaw and its half turn are the same footprint: prefer facing the other end
+        cand = []
+        for a in ok:
+            for c in (a, _wrap(a + math.pi)):
+                cand.append((abs(_wrap(c - heading)), _wrap(c)))
+        cand.sort()
+        return [c for _, c in cand]
+
+    def _nearest_hint(self, x: float, y: float) -> str:
+        free = self.map.free_any_yaw()
+        if not free.any():
+            return ""
+        j, i = self.map.cell(x, y)
+        jj, ii = np.nonzero(free)
+        k = int(np.argmin((jj - j) ** 2 + (ii - i) ** 2))
+        cx, cy = self.map.centre(jj[k], ii[k])
+        return f"; nearest free position ({float(cx):.2f}, {float(cy):.2f})"
+
+    def _plan(self, start, goal, budget_s, t0) -> PlanResult:
+        from ompl import base as ob, geometric as og
+
+        if not (isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0):
+            raise PlanFailure("bad_budget", f"budget_s must be a positive number of seconds, got {budget_s!r}")
+        m = self.map
+        start_yaws = self._check_end("start", start, goal[:2])
+        goal_yaws = self._check_end("goal", goal, start[:2])
+        sl = self.labels[m.cell(start[0], start[1])]
+        gl = self.labels[m.cell(goal[0], goal[1])]
+        if sl == 0 or gl == 0 or sl != gl:
+            raise PlanFailure("unreachable", f"no free connection from start ({start[0]:.2f}, {start[1]:.2f}) "
+                                             f"to goal ({goal[0]:.2f}, {goal[1]:.2f}) on the map "
+                                             "(walls, drops or steps higher than "
+                                             f"{m.params.robot.climb:.2f} m in between)")
+        ref = reference.shortest(m, start[:2], goal[:2], self.graph)
+        ref_len = ref["smoothed_length"] if ref else 0.0
+
+        space = ob.SE2StateSpace()
+        bounds = ob.RealVectorBounds(2)
+        xmin, xmax, ymin, ymax = m.extent
+        bounds.setLow(0, xmin)
+        bounds.setHigh(0, xmax)
+        bounds.setLow(1, ymin)
+        bounds.setHigh(1, ymax)
+        space.setBounds(bounds)
+        space.setSubspaceWeight(1, self.yaw_weight)
+        si = ob.SpaceInformation(space)
+        planner_self = self
+
+        def valid(s) -> bool:
+            return planner_self.state_valid(s.getX(), s.getY(), s.getYaw())
+
+        class Motion(ob.MotionValidator):
+            def checkMotion(self, s1, s2, *rest):
+                if rest:  # the (s1, s2, lastValid) overload is not used by BIT* or the simplifier
+                    return False
+                return planner_self.motion_valid((s1.getX(), s1.getY(), s1.getYaw()),
+                                                 (s2.getX(), s2.getY(), s2.getYaw()))
+
+        si.setStateValidityChecker(valid)
+        motion = Motion(si)
+        si.setMotionValidator(motion)
+        si.setup()
+
+        s = space.allocState()
+        s.setX(float(start[0]))
+        s.setY(float(start[1]))
+        s.setYaw(float(start_yaws[0]))
+        pdef = ob.ProblemDefinition(si)
+        pdef.addStartState(s)
+        goals = ob.GoalStates(si)
+        for yaw in goal_yaws[:4]:  # up to four free goal yaws, best-aligned first
+            g = space.allocState()
+            g.setX(float(goal[0]))
+            g.setY(float(goal[1]))
+            g.setYaw(float(yaw))
+            goals.addState(g)
+        pdef.setGoal(goals)
+        obj = ob.PathLengthOptimizationObjective(si)
+        pdef.setOptimizationObjective(obj)
+        planner = og.BITstar(si)
+        planner.setProblemDefinition(pdef)
+        planner.setup()
+
+        # BIT* in slices: after each slice that has a solution, simplify a copy and keep the
+        # shortest; stop once it is within good_enough of the planar reference or when the
+        # budget is spent (BIT* keeps its graph between solve calls, so slicing loses nothing)
+        simp = og.PathSimplifier(si, goals, obj)
+        deadline = t0 + budget_s
+        best, best_len, solve_s, seen_cost = None, math.inf, 0.0, math.inf
+        while True:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                break
+            t_solve = time.perf_counter()
+            planner.solve(ob.timedPlannerTerminationCondition(min(self.slice_s, left)))
+            solve_s += time.perf_counter() - t_solve
+            if not pdef.hasExactSolution():
+                continue
+            raw = pdef.getSolutionPath()
+            cost = raw.length()
+            if cost >= seen_cost - 1e-9:
+                continue  # nothing new since the last slice
+            seen_cost = cost
+            cand = og.PathGeometric(raw)
+            simp.simplify(cand, max(0.0, min(self.slice_s, deadline - time.perf_counter())))
+            poses = [(st.getX(), st.getY(), st.getYaw()) for st in cand.getStates()]
+            plen = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(poses, poses[1:]))
+            if plen < best_len:
+                best, best_len = poses, plen
+            if ref_len > 0 and best_len <= self.good_enough * ref_len:
+                break
+        if best is None:
+            raise PlanFailure("timeout", f"no path found within the budget of {budget_s:.3g} s")
+        poses = best
+        waypoints = self._densify(poses)
+        # final check of what we hand out (the simplifier works through our validators, so
+        # this never fails unless something is wrong with them)
+        for a, b in zip(waypoints, waypoints[1:]):
+            if not self.motion_valid((a.x, a.y, a.yaw), (b.x, b.y, b.yaw)):
+                raise PlanFailure("internal", "the simplified path failed its final check")
+        length = float(sum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(waypoints, waypoints[1:])))
+        return PlanResult(ok=True, waypoints=waypoints, length=length, plan_s=time.perf_counter() - t0,
+                          solve_s=solve_s, reference_length=ref_len)
+
+    def _densify(self, poses: list[tuple[float, float, float]]) -> list[Waypoint]:
+        """Waypoints every <= spacing metres along the path (yaw interpolated the short way
+        round), each with the surface height under it."""
+        out: list[tuple[float, float, float]] = [poses[0]]
+        for a, b in zip(poses, poses[1:]):
+            d = math.hypot(b[0] - a[0], b[1] - a[1])
+            n = max(1, int(math.ceil(d / self.spacing)))
+            dyaw = _wrap(b[2] - a[2])
+            for k in range(1, n + 1):
+                t = k / n
+                out.append((a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, _wrap(a[2] + dyaw * t)))
+        xs = np.array([p[0] for p in out])
+        ys = np.array([p[1] for p in out])
+        zs = self.map.surface(xs, ys)
+        return [Waypoint(float(x), float(y), float(z), float(yaw)) for (x, y, yaw), z in zip(out, zs)]
