@@ -1,0 +1,254 @@
+"""One bring-up of a cell: router + services as processes, readiness, delivery, event stream.
+
+`Bringup` is what `overseer up` runs and what each `overseer chaos` trial runs; it owns a
+`ProcessManager` (processes, restarts) and a `BusWatcher` (liveliness, log, clock) and
+writes everything into one output folder:
+
+    out/run-<timestamp>/
+        logs/<service>.log     each service's output, all its runs
+        journal.sqlite         the supervisor's journal of this run
+        events.jsonl           every accepted event as handed out (in supervisor_seq order)
+        fig6-*.png             the four stages of the paper's Figure 6
+        summary.json           what happened, with times
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from services.bringup.cell import MACHINES, ServiceSpec, cell_services, select
+from services.bringup.manager import REPO, Backoff, ProcessManager
+from services.bringup.progress import Progress
+from services.bringup.snapshots import STAGES, Figure6
+from services.bringup.watch import BusWatcher
+from services.common.protocol.supervisor import LogEntry
+from services.common.session import BusOptions, free_port, open_session, wait_for_port
+
+
+class BringupError(RuntimeError):
+    """The cell could not be brought up (a service missing, not ready, or the router down)."""
+
+
+def default_out_dir() -> Path:
+    return Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
+
+
+@dataclass
+class Options:
+    cell: str = "paper"
+    model: str | None = None
+    rate: str = "1"
+    out: Path = field(default_factory=default_out_dir)
+    port: int | None = None
+    host: str = "127.0.0.1"
+    services: list[str] | None = None
+    ready_timeout: float = 180.0
+    snapshots: bool = True
+    deliver_args: list[str] = field(default_factory=list)
+    backoff: Backoff = field(default_factory=Backoff)
+    quiet: bool = False
+
+
+class Bringup:
+    def __init__(self, opts: Options, notify: Callable[[str], None] | None = None):
+        self.opts = opts
+        self.out = Path(opts.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._notify = notify or (lambda m: print(m, flush=True))
+        self.port = opts.port or free_port(opts.host)
+        self.endpoint = f"tcp/{opts.host}:{self.port}"
+        self.journal = str((self.out / "journal.sqlite").resolve())
+        self.specs = cell_services(opts.cell, endpoint=self.endpoint, journal=self.journal, rate=opts.rate,
+                                   model=opts.model)
+        self.chosen, self.missing = select(self.specs, opts.services)
+        self.pm = ProcessManager(self.out / "logs", notify=self._notify, backoff=opts.backoff,
+                                 env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")})
+        for s in self.chosen:
+            self.pm.add(s)
+        self.progress = Progress()
+        self.t0 = time.monotonic()
+        self.t_ready: float | None = None
+        self.t_delivered: float | None = None
+        self.sim_at_delivery: float | None = None
+        self._session_cm = None
+        self.session = None
+        self.watcher: BusWatcher | None = None
+        self.figure: Figure6 | None = None
+        self._events = open(self.out / "events.jsonl", "a", encoding="utf-8")
+
+    # ------------------------------------------------------------------ helpers
+    def say(self, msg: str) -> None:
+        if not self.opts.quiet:
+            self._notify(msg)
+
+    @property
+    def wall(self) -> float:
+        return time.monotonic() - self.t0
+
+    def alive_names(self) -> list[str]:
+        return [s.alive for s in self.chosen if s.alive]
+
+    # ------------------------------------------------------------------ phases
+    def start(self) -> None:
+        """Router first (wait for its port), then the watcher, then every other service."""
+        if self.missing:
+            self.say(f"up: not available in this tree (not started): {', '.join(self.missing)}")
+        self.say(f"up: cell {self.opts.cell}, router {self.endpoint}, output {self.out}")
+        self.pm.start("router")
+        try:
+            wait_for_port(self.opts.host, self.port, timeout=30)
+        except TimeoutError as exc:
+            raise BringupError(f"router did not listen: {exc}; see {self.pm.procs['router'].log_path}") from None
+        self._session_cm = open_session(BusOptions(connect=[self.endpoint]))
+        self.session = self._session_cm.__enter__()
+        self.watcher = BusWatcher(self.session, self.opts.cell, on_entry=self._on_entry,
+                                  on_alive=self._on_alive).start()
+        if self.opts.snapshots and any(s.name == "physics" for s in self.chosen):
+            self.figure = Figure6(self.session, self.opts.cell, self.out, notify=self.say)
+        for s in self.chosen:
+            if s.name != "router":
+                self.pm.start(s.name)
+                self.say(f"up: started {s.name:<12} pid {self.pm.procs[s.name].pid:<7} "
+                         f"log {self.pm.procs[s.name].log_path}")
+        self.pm.watch()
+
+    def wait_ready(self) -> None:
+        names = self.alive_names()
+
+        def progress(missing, elapsed):
+            self.say(f"up: waiting for {', '.join(sorted(missing))} ({elapsed:.0f} s)")
+
+        def abort():
+            dead = [n for n, m in self.pm.procs.items() if m.gave_up]
+            return ", ".join(dead) or None
+
+        missing = self.watcher.wait_alive(names, self.opts.ready_timeout, progress, abort)
+        if missing:
+            logs = ", ".join(str(self.pm.procs[n].log_path) for n in self._by_alive(missing))
+            raise BringupError(f"not ready after {self.wall:.0f} s: {', '.join(sorted(missing))} "
+                               f"(no liveliness token); see {logs}")
+        self.t_ready = self.wall
+        self.say(f"up: all {len(names)} services alive after {self.t_ready:.1f} s: {', '.join(names)}")
+
+    def _by_alive(self, alive_names) -> list[str]:
+        return [s.name for s in self.chosen if s.alive in alive_names]
+
+    def can_deliver(self) -> str | None:
+        """None if a delivery can run, else why not."""
+        needed = [n for n, s in self.specs.items() if s.needed_for_delivery and n != "router"]
+        absent = [n for n in needed if n not in self.pm.procs]
+        if absent:
+            return f"the delivery needs {', '.join(absent)}, which {'is' if len(absent) == 1 else 'are'} " \
+                   f"not available or not started"
+        return None
+
+    def deliver(self, timeout: float = 60.0) -> None:
+        """Start a delivery with `overseer deliver` (retried until the first task accepts the goal)."""
+        if self.figure is not None:
+            self.figure.request(0)
+        cmd = [sys.executable, "-m", "services.cli", "deliver", "--cell", self.opts.cell,
+               "--connect", self.endpoint, *self.opts.deliver_args]
+        deadline = time.monotonic() + timeout
+        last = ""
+        while time.monotonic() < deadline:
+            p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
+            if p.returncode == 0:
+                self.say(f"up: delivery started: {(p.stdout or '').strip().splitlines()[-1:] or ['ok']}")
+                return
+            last = (p.stderr or p.stdout).strip()
+            time.sleep(1.0)
+        raise BringupError(f"overseer deliver failed for {timeout:.0f} s: {last}")
+
+    def wait_delivered(self, timeout: float, count: int = 1) -> bool:
+        ok = self.watcher.wait_delivered(count, timeout)
+        if ok:
+            self.t_delivered = self.wall
+            self.sim_at_delivery = self.watcher.sim_time
+        return ok
+
+    # ------------------------------------------------------------------ stream
+    def _on_entry(self, e: LogEntry) -> None:
+        self._events.write(json.dumps({**e.model_dump(mode="json"), "sim_time": self.watcher.sim_time,
+                                       "wall": round(self.wall, 3)}) + "\n")
+        self._events.flush()
+        if not self.opts.quiet:
+            self.progress.show(e, self.watcher.sim_time, self.wall)
+        else:
+            self.progress.advance(e)
+        if self.figure is not None and e.kind == "event":
+            self.figure.on_event(e.event)
+
+    def _on_alive(self, name: str, up: bool) -> None:
+        if self.t_ready is not None:
+            self.say(f"   {'+' if up else '-'} liveliness {name} {'back' if up else 'lost'} at {self.wall:.1f} s")
+
+    # ------------------------------------------------------------------ end
+    def summary(self, status: str) -> dict:
+        w = self.watcher
+        events = w.handed_out() if w else []
+        accepted = [e for e in events if e.kind == "event"]
+        return {
+            "status": status,
+            "cell": self.opts.cell,
+            "router": self.endpoint,
+            "out": str(self.out),
+            "services": [s.name for s in self.chosen],
+            "unavailable": self.missing,
+            "ready_s": self.t_ready,
+            "delivered_s": self.t_delivered,
+            "wall_s": round(self.wall, 2),
+            "sim_s": self.sim_at_delivery if self.sim_at_delivery is not None else (w.sim_time if w else None),
+            "events": len(accepted),
+            "deliveries": w.delivered if w else 0,
+            "failures": self.progress.failures,
+            "event_sequence": [e.event for e in accepted],
+            "restarts": {n: m.restarts for n, m in self.pm.procs.items() if m.restarts},
+            "snapshots": dict(self.figure.taken) if self.figure else {},
+            "snapshot_errors": dict(self.figure.errors) if self.figure else {},
+            "logs": {n: str(m.log_path) for n, m in self.pm.procs.items()},
+            "journal": self.journal,
+        }
+
+    def print_summary(self, s: dict) -> None:
+        def t(v):
+            return "-" if v is None else f"{v:.1f} s"
+        print(f"\nup: {s['status']}", flush=True)
+        print(f"  events accepted : {s['events']} ({s['failures']} failures), deliveries {s['deliveries']}")
+        print(f"  simulated time  : {t(s['sim_s'])}")
+        print(f"  wall time       : {t(s['wall_s'])} (ready after {t(s['ready_s'])}, "
+              f"delivered after {t(s['delivered_s'])})")
+        if s["restarts"]:
+            print(f"  restarts        : {', '.join(f'{k} x{v}' for k, v in s['restarts'].items())}")
+        for stem, title in STAGES:
+            path = s["snapshots"].get(stem) or f"(none: {s['snapshot_errors'].get(stem, 'stage not reached')})"
+            print(f"  figure 6 {title:<20}: {path}")
+        print(f"  logs            : {self.out / 'logs'}")
+        print(f"  journal         : {s['journal']}", flush=True)
+
+    def close(self, status: str = "stopped") -> dict:
+        if self.figure is not None:
+            self.figure.close()
+        if self.watcher is not None:
+            self.watcher.catch_up()
+        s = self.summary(status)
+        (self.out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
+        if self.watcher is not None:
+            self.watcher.close()
+        if self._session_cm is not None:
+            self._session_cm.__exit__(None, None, None)
+            self._session_cm = None
+        codes = self.pm.stop_all()
+        self._events.close()
+        s["exit_codes"] = codes
+        (self.out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
+        return s
+
+
+__all__ = ["Bringup", "BringupError", "Options", "MACHINES", "ServiceSpec"]

@@ -1,0 +1,127 @@
+"""`overseer up`: the whole cell as separate processes, one delivery, the event log live.
+
+    overseer up --cell paper --until delivered [--rate 1|N|max] [--timeout S] [--out DIR]
+    overseer up --services supervisor,physics --until ready      (start a subset, then stop)
+
+Starts a Zenoh router and every service of the cell, waits for their liveliness tokens,
+starts a delivery (`overseer deliver`) and prints each accepted event (simulation time,
+machine, event, supervisor state, progress on the nominal run).  With `--until delivered`
+it exits 0 once the supervisor accepted the success flag (13); with `--until ready` once
+every service is alive; without `--until` it runs until Ctrl-C.  A crashed service is
+restarted with backoff and said so; Ctrl-C stops everything.
+
+Exit codes: 0 done, 1 timeout or a service not ready, 2 bad arguments or a service the
+delivery needs is not available, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from services.bringup.up import Bringup, BringupError, Options, default_out_dir
+
+
+def _rate(text: str) -> str:
+    if text == "max":
+        return text
+    try:
+        if float(text) <= 0:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--rate takes a positive factor or 'max', not {text!r}") from None
+    return text
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--cell", default="paper", help="cell (and built-in model) name (default: %(default)s)")
+    parser.add_argument("--model", default=None, help="model name or file for the supervisor (default: the cell)")
+    parser.add_argument("--until", choices=["delivered", "ready"], default=None,
+                        help="exit once delivered (event 13 accepted) or once every service is alive")
+    parser.add_argument("--rate", type=_rate, default="1", help="simulation speed: 1 (real time), N, or max")
+    parser.add_argument("--timeout", type=float, default=900.0,
+                        help="seconds until --until must hold, from the start (default: %(default)s)")
+    parser.add_argument("--ready-timeout", type=float, default=180.0,
+                        help="seconds for every service to declare its liveliness token (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder for logs, journal, snapshots (default: out/run-<timestamp>)")
+    parser.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--services", default=None,
+                        help="comma-separated subset to start (default: every available service)")
+    parser.add_argument("--no-snapshots", action="store_true", help="do not take the Figure 6 pictures")
+    parser.add_argument("--first-goal", default=None, help="X,Y passed to overseer deliver")
+    parser.add_argument("--second-goal", default=None, help="X,Y passed to overseer deliver")
+
+
+def run(args: argparse.Namespace) -> int:
+    deliver_args = []
+    if args.first_goal:
+        deliver_args += ["--first-goal", args.first_goal]
+    if args.second_goal:
+        deliver_args += ["--second-goal", args.second_goal]
+    services = [s.strip() for s in args.services.split(",") if s.strip()] if args.services else None
+    opts = Options(cell=args.cell, model=args.model, rate=args.rate, out=args.out or default_out_dir(),
+                   port=args.port, services=services, ready_timeout=args.ready_timeout,
+                   snapshots=not args.no_snapshots, deliver_args=deliver_args)
+    try:
+        up = Bringup(opts)
+    except ValueError as exc:
+        print(f"overseer up: {exc}", file=sys.stderr)
+        return 2
+    if args.until == "delivered" and up.can_deliver():
+        print(f"overseer up: cannot run a delivery: {up.can_deliver()} "
+              f"(unavailable in this tree: {', '.join(up.missing) or 'none'})", file=sys.stderr)
+        return 2
+
+    # SIGTERM behaves like Ctrl-C: stop everything cleanly
+    signal.signal(signal.SIGTERM, _interrupt)
+    status, code = "stopped", 0
+    try:
+        up.start()
+        up.wait_ready()
+        if args.until == "ready":
+            status = "ready"
+        elif up.can_deliver():
+            up.say(f"up: no delivery: {up.can_deliver()}; running until Ctrl-C")
+            threading.Event().wait()
+        else:
+            up.deliver()
+            if args.until == "delivered":
+                if up.wait_delivered(max(1.0, args.timeout - up.wall)):
+                    status = "delivered"
+                else:
+                    status, code = f"timeout after {args.timeout:.0f} s without a delivery", 1
+                    _explain(up)
+            else:
+                up.say("up: running until Ctrl-C")
+                threading.Event().wait()
+    except BringupError as exc:
+        status, code = f"failed: {exc}", 1
+        print(f"overseer up: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        status, code = "interrupted (Ctrl-C): stopped every service", 130
+        print("\nup: interrupted, stopping every service ...", flush=True)
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        summary = up.close(status)
+        up.print_summary(summary)
+        bad = {n: c for n, c in summary["exit_codes"].items() if c not in (0, None, -15)}
+        if bad:
+            print(f"  exit codes      : {bad}")
+    return code
+
+
+def _interrupt(*_):
+    raise KeyboardInterrupt
+
+
+def _explain(up: Bringup) -> None:
+    st = up.watcher.state if up.watcher else None
+    if st is not None:
+        print(f"up: supervisor at state {st.state} ({st.mode}{': ' + st.reason if st.reason else ''}), "
+              f"machines {st.machine_states}, enabled {st.enabled}", file=sys.stderr)
+    alive = sorted(up.watcher.alive) if up.watcher else []
+    print(f"up: alive now: {', '.join(alive) or 'none'}", file=sys.stderr)
