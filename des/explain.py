@@ -52,7 +52,8 @@ class Step:
 
 
 def _fmt(steps) -> str:
-    return " ".join(str(s.code) for s in steps) if steps else "(empty string)"
+    """Event codes of a string: Steps or ints."""
+    return " ".join(str(getattr(s, "code", s)) for s in steps) if steps else "(empty string)"
 
 
 @dataclass(frozen=True)
@@ -130,8 +131,8 @@ class Explanation:
         mid = f" and the uncontrollable string {_fmt(self.string)}" if self.string else ""
         return (where + f"after it{mid} the cell is in a state"
                 + (f" ({self.end_state})" if self.end_state else "")
-                + (" from which no marked state can be reached at all"
-                   if self.absolute else
+                + (" from which no marked state can be reached at all (within what "
+                   "the specification allows)" if self.absolute else
                    " from which every way to a marked state passes a forbidden step")
                 + f" (blocking).  Witness: {_fmt(self.codes)}")
 
