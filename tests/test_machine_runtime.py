@@ -1,0 +1,313 @@
+"""The machine runtime's protocol behaviour against the REAL supervisor process over a real router.
+
+Behaviours here are small scripted ones (the machine services' own behaviours are tested
+with the physics world in test_machines*.py): what is under test is the runtime's side
+of the protocol: a denied request waits for a state publication that enables it;
+reports are retried, in order, until the supervisor has recorded them; an unreachable
+supervisor holds the machine and no controllable event happens; a restarted machine
+resumes its state and its seq; an operator reset is adopted.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from des.model import load_cell
+from services.common import keys
+from services.common.machine import Behaviour, MachineRuntime
+from services.common.protocol.machine import MachineCommand, MachineCommandReply, MachineStatus
+from services.supervisor.client import SupervisorClient
+from services.supervisor.process import SupervisorProcess
+
+TEST_MODEL = """
+name = "runtime_test"
+[[machines]]
+id = "m"
+states = ["Idle", "Up", "Hot", "Cold"]
+marked = ["Idle"]
+events = [
+  { code = 1, name = "start" },
+  { code = 2, name = "got hot" },
+  { code = 4, name = "got cold" },
+  { code = 3, name = "finish" },
+]
+transitions = [["Idle", 1, "Up"], ["Up", 2, "Hot"], ["Hot", 4, "Cold"], ["Cold", 3, "Idle"]]
+
+[[machines]]
+id = "n"
+states = ["Idle", "Busy"]
+marked = ["Idle"]
+events = [{ code = 5, name = "begin" }, { code = 7, name = "end" }]
+transitions = [["Idle", 5, "Busy"], ["Busy", 7, "Idle"]]
+
+[[specs]]
+id = "s1"
+name = "n begins only right after m finishes"
+follow = { after = 3, next = [5], strict = true }
+"""
+
+
+def wait_until(pred, timeout=10.0, every=0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(every)
+    return bool(pred())
+
+
+class Script(Behaviour):
+    """A behaviour driven by the test: wants `want[state]` when `go[state]` is set; records calls."""
+
+    def __init__(self, rec: "Recorder", name: str):
+        self.rec, self.name = rec, name
+
+    def on_enter(self, ctx, resumed):
+        self.rec.calls.append(("enter", self.name, resumed))
+
+    def tick(self, ctx):
+        self.rec.ticks[self.name] = self.rec.ticks.get(self.name, 0) + 1
+        self.rec.calls.append(("drive", self.name)) if self.name in self.rec.drives else None
+        if self.rec.go.get(self.name):
+            return self.rec.want.get(self.name)
+        return None
+
+    def observe(self, ctx):
+        for ev in self.rec.reports.pop(self.name, []):
+            ctx.report(ev)
+
+    def hold(self, ctx):
+        self.rec.calls.append(("hold", self.name))
+
+    def on_command(self, ctx, command):
+        if command.action == "ack":
+            self.rec.go[self.name] = True
+            return True, "acknowledged"
+        return None
+
+
+class Recorder:
+    def __init__(self):
+        self.calls: list[tuple] = []
+        self.ticks: dict[str, int] = {}
+        self.go: dict[str, bool] = {}
+        self.want: dict[str, int] = {}
+        self.reports: dict[str, list[int]] = {}
+        self.drives: set[str] = set()
+
+    def behaviours(self, names):
+        return {n: (lambda n=n: Script(self, n)) for n in names}
+
+    def count(self, kind, name=None):
+        return sum(1 for c in self.calls if c[0] == kind and (name is None or c[1] == name))
+
+
+@pytest.fixture
+def test_model(tmp_path):
+    path = tmp_path / "runtime_test.toml"
+    path.write_text(TEST_MODEL)
+    return str(path)
+
+
+def start_supervisor(router, session, journal, model, cell):
+    sup = SupervisorProcess(router.endpoint, journal, cell=cell, model=model)
+    sup.wait_ready(session)
+    return sup
+
+
+def make_runtime(session, cell, model, machine, rec, **kw):
+    cellm = load_cell(model)
+    a = cellm.machines[machine]
+    rt = MachineRuntime(session, cell, machine, a, rec.behaviours(a.state_names), **kw)
+    rt.start()
+    assert rt.wait_started(), f"{machine} did not start: {rt.waiting}"
+    return rt
+
+
+def test_a_denied_request_waits_for_a_state_publication_that_enables_it(router, tmp_path):
+    cell = "rt1"
+    with router.session() as s_test, router.session() as s_m:
+        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", "paper", cell)
+        rt = None
+        try:
+            rec = Recorder()
+            rec.go["Idle"], rec.want["Idle"] = True, 19  # the conveyor wants to move the box at once
+            rt = make_runtime(s_m, cell, "paper", "conveyor", rec, resync_s=60.0)
+            client = SupervisorClient(s_test, cell)
+            assert wait_until(lambda: rt.history, 5)
+            time.sleep(1.0)  # many ticks: the behaviour keeps wanting 19
+            assert rec.ticks["Idle"] > 10
+            assert rt.submissions == 1 and rt.history == [("request", 19, 1, "disabled")]
+            assert "waiting for a supervisor state that enables it" in rt.waiting
+            # the first task walks and reaches its goal: new states, none enables 19
+            for ev in (1, 3):
+                assert client.submit("first_task", ev).accepted
+            time.sleep(0.8)
+            assert rt.sup.seq == 2 and rt.submissions == 1 and rt.state == 0
+            # docking finished: the publication enables 19, the conveyor asks again and gets it
+            assert client.submit("first_task", 5).accepted
+            assert wait_until(lambda: rt.state == 1, 5)
+            assert rt.submissions == 2 and rt.history[-1] == ("request", 19, 2, "accepted")
+            st = client.state()
+            assert st.machines["conveyor"] == 1 and st.seqs["conveyor"] == 2 and st.state == 5
+            assert rec.calls[-1] == ("enter", "Working", False)
+        finally:
+            if rt:
+                rt.stop()
+            sup.close()
+
+
+def test_reports_are_retried_in_order_until_the_supervisor_records_them(router, tmp_path, test_model):
+    cell = "rt2"
+    journal = tmp_path / "j.sqlite"
+    with router.session() as s_test, router.session() as s_m:
+        sup = start_supervisor(router, s_test, journal, test_model, cell)
+        rt = None
+        try:
+            rec = Recorder()
+            rec.go["Idle"], rec.want["Idle"] = True, 1
+            rt = make_runtime(s_m, cell, test_model, "m", rec, retry_s=0.2)
+            assert wait_until(lambda: rt.state == 1, 5)
+            sup.kill()  # the supervisor crashes; then the machine finds two facts, in this order
+            assert wait_until(lambda: rt.link == "unreachable", 5)
+            rec.reports["Up"] = [2, 4]
+            assert wait_until(lambda: rt.inflight is not None and rt.submissions >= 3, 10)
+            first_seq = rt.inflight.seq
+            assert rt.inflight.event == 2 and rt.inflight.kind == "report"
+            assert [e for e, _ in rt.reports] == [2, 4] and rt.state == 1
+            assert rt.link == "unreachable"
+            sup.close()
+            sup = start_supervisor(router, s_test, journal, test_model, cell)  # same journal: recovers
+            assert wait_until(lambda: rt.state == 3, 15), rt.status()
+            assert not rt.reports
+            log = [e for e in SupervisorClient(s_test, cell).log() if e.machine == "m"]
+            assert [(e.event, e.seq) for e in log] == [(1, 1), (2, first_seq), (4, first_seq + 1)]
+            assert first_seq == 2  # every retry of report 2 used the same seq
+            assert rt.history == [("request", 1, 1, "accepted"), ("report", 2, 2, "accepted"),
+                                  ("report", 4, 3, "accepted")]
+        finally:
+            if rt:
+                rt.stop()
+            sup.close()
+
+
+def test_an_unreachable_supervisor_holds_the_machine_and_no_controllable_event_happens(router, tmp_path):
+    cell = "rt3"
+    journal = tmp_path / "j.sqlite"
+    with router.session() as s_test, router.session() as s_m:
+        sup = start_supervisor(router, s_test, journal, "paper", cell)
+        rt = None
+        try:
+            rec = Recorder()
+            rec.drives.add("Walking")
+            rec.go["Idle"], rec.want["Idle"] = True, 1
+            rec.want["Walking"] = 3
+            rt = make_runtime(s_m, cell, "paper", "first_task", rec, retry_s=0.3)
+            assert wait_until(lambda: rt.state == 1 and rec.count("drive", "Walking") > 5, 5)
+            sup.kill()
+            assert wait_until(lambda: rec.count("hold", "Walking") == 1, 5), "the body was not stopped"
+            assert rt.link == "unreachable"
+            drives = rec.count("drive", "Walking")
+            rec.go["Walking"] = True  # the robot has arrived, it would now ask for 3
+            time.sleep(1.5)
+            assert rec.count("drive", "Walking") == drives, "the behaviour kept driving without a supervisor"
+            assert rt.state == 1 and rec.count("enter", "Docking") == 0
+            assert rec.count("hold", "Walking") == 1
+            sup.close()
+            sup = start_supervisor(router, s_test, journal, "paper", cell)
+            assert wait_until(lambda: rt.state == 2, 15), rt.status()
+            assert rt.link == "ok"
+            st = SupervisorClient(s_test, cell).state()
+            assert st.machines["first_task"] == 2 and st.state == 3
+        finally:
+            if rt:
+                rt.stop()
+            sup.close()
+
+
+def test_a_restarted_machine_resumes_its_state_and_continues_its_seq(router, tmp_path, test_model):
+    cell = "rt4"
+    with router.session() as s_test, router.session() as s_m:
+        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+        rt = rt2 = None
+        try:
+            rec = Recorder()
+            rec.go["Idle"], rec.want["Idle"] = True, 1
+            rt = make_runtime(s_m, cell, test_model, "m", rec)
+            assert wait_until(lambda: rt.state == 1, 5)
+            rec.reports["Up"] = [2]
+            assert wait_until(lambda: rt.state == 2, 5)
+            rt.stop()
+            rt = None
+            rec2 = Recorder()
+            rec2.reports["Hot"] = [4]
+            rt2 = make_runtime(s_m, cell, test_model, "m", rec2)
+            assert rec2.calls[0] == ("enter", "Hot", True)  # taken from the supervisor, not its initial
+            assert rt2.seq == 2
+            assert wait_until(lambda: rt2.state == 3, 5)
+            assert rt2.history == [("report", 4, 3, "accepted")]  # seq 3: above the recorded 2, no replay
+        finally:
+            for r in (rt, rt2):
+                if r:
+                    r.stop()
+            sup.close()
+
+
+def test_an_operator_reset_after_a_halt_is_adopted(router, tmp_path, test_model):
+    cell = "rt5"
+    with router.session() as s_test, router.session() as s_m:
+        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+        rt = None
+        try:
+            rec = Recorder()
+            rt = make_runtime(s_m, cell, test_model, "m", rec)
+            rec.reports["Idle"] = [4]  # a fact the plant model says cannot happen in Idle
+            assert wait_until(lambda: rt.link == "halted", 5)
+            assert rec.count("hold", "Idle") == 1 and not rt.reports  # the halt recorded it
+            client = SupervisorClient(s_test, cell)
+            assert client.state().mode == "halted"
+            rec.go["Idle"], rec.want["Idle"] = True, 1
+            time.sleep(0.5)
+            assert rt.state == 0 and rt.history[-1][3] == "halted"  # no request while halted
+            assert client.reset(reason="test").accepted
+            assert wait_until(lambda: rt.state == 1, 5), rt.status()
+            assert rt.link == "ok"
+        finally:
+            if rt:
+                rt.stop()
+            sup.close()
+
+
+def test_status_liveliness_and_commands(router, tmp_path, test_model):
+    cell = "rt6"
+    with router.session() as s_test, router.session() as s_m:
+        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+        rt = None
+        statuses: list[MachineStatus] = []
+        sub = s_test.declare_subscriber(keys.machine_status(cell, "n"),
+                                        lambda s: statuses.append(MachineStatus.decode(s.payload)))
+        try:
+            rec = Recorder()
+            rt = make_runtime(s_m, cell, test_model, "n", rec)
+            assert list(s_test.liveliness().get(keys.alive(cell, "n"), timeout=2))
+            rec.want["Idle"] = 5
+            key = keys.machine_command(cell, "n")
+            replies = [MachineCommandReply.decode(r.ok.payload) for r in
+                       s_test.get(key, payload=MachineCommand(action="ack").encode(), timeout=3)]
+            assert replies and replies[0].accepted and replies[0].state_name == "Idle"
+            replies = [MachineCommandReply.decode(r.ok.payload) for r in
+                       s_test.get(key, payload=MachineCommand(action="deliver").encode(), timeout=3)]
+            assert not replies[0].accepted and "takes no 'deliver' command" in replies[0].reason
+            bad = [MachineCommandReply.decode(r.ok.payload) for r in s_test.get(key, payload=b"\x01", timeout=3)]
+            assert not bad[0].accepted and "bad command" in bad[0].reason
+            assert wait_until(lambda: any(s.wanted == 5 and "denied" in s.waiting for s in statuses), 5)
+            assert all(s.machine == "n" and s.link == "ok" for s in statuses)
+        finally:
+            sub.undeclare()
+            if rt:
+                rt.stop()
+            sup.close()
+        assert not list(s_test.liveliness().get(keys.alive(cell, "n"), timeout=1))
