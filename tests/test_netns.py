@@ -1,0 +1,206 @@
+"""The bus across a real network: router, supervisor and a machine in three Linux network
+namespaces joined by veth pairs (addresses exist only inside those namespaces), and a
+partition of the supervisor's namespace for several seconds.
+
+The machine side plays the paper's nominal run 1-3-5-19-7-21-9-11-13 the way the machine
+runtime does (a controllable event only after an accepted reply; an unreachable
+supervisor means wait and resend the same seq).  Checks: during the partition no
+controllable event is accepted (neither in the machine's replies nor in the journal),
+the machine did try, and after the link heals the whole sequence completes with every
+event in the journal exactly once.
+
+Needs root and iproute2 (`ip netns`); skipped with the reason otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+NOMINAL = [("first_task", 1), ("first_task", 3), ("first_task", 5), ("conveyor", 19), ("conveyor", 7),
+           ("second_task", 21), ("second_task", 9), ("second_task", 11), ("second_task", 13)]
+PARTITION_S = 6.0
+
+MACHINE = r'''
+import json, sys, time
+from services.common.session import BusOptions, open_session
+from services.supervisor.client import SupervisorClient, SupervisorUnreachable
+endpoint, out, plan, pace = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), float(sys.argv[4])
+deadline = time.monotonic() + 150
+seqs = {}
+with open(out, "a") as f, open_session(BusOptions(connect=[endpoint])) as s:
+    c = SupervisorClient(s, "paper", timeout=1.0)
+    def log(**kw):
+        f.write(json.dumps(kw) + "\n"); f.flush()
+    for machine, event in plan:
+        seq = seqs[machine] = seqs.get(machine, 0) + 1
+        while time.monotonic() < deadline:
+            t = time.time()
+            try:
+                d = c.submit(machine, event, "request", seq=seq)
+            except SupervisorUnreachable as exc:
+                log(kind="unreachable", event=event, t_send=t, t_reply=time.time())
+                time.sleep(0.2)
+                continue
+            log(kind="decision", event=event, accepted=d.accepted, code=d.code, t_send=t, t_reply=time.time(),
+                supervisor_seq=d.supervisor_seq)
+            if d.accepted:
+                break
+            time.sleep(0.2)
+        else:
+            log(kind="gave_up", event=event); sys.exit(1)
+        time.sleep(pace)
+    for _ in range(50):
+        try:
+            entries = c.log(since=0)
+            break
+        except SupervisorUnreachable:
+            time.sleep(0.2)
+    log(kind="journal", entries=[e.model_dump(mode="json") for e in entries])
+    c.close()
+'''
+
+
+def _run(*cmd: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(list(cmd), capture_output=True, text=True, check=check, timeout=30)
+
+
+def _netns_available() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root (ip netns, veth pairs)"
+    if shutil.which("ip") is None:
+        return "needs iproute2's `ip`"
+    probe = f"ovsprobe{os.getpid()}"
+    p = _run("ip", "netns", "add", probe, check=False)
+    if p.returncode != 0:
+        return f"cannot create network namespaces here: {p.stderr.strip()}"
+    _run("ip", "netns", "del", probe, check=False)
+    return None
+
+
+class Net:
+    """Three namespaces: r (router) linked to s (supervisor) and m (machine) by veth pairs."""
+
+    def __init__(self):
+        tag = uuid.uuid4().hex[:6]
+        self.ns = {k: f"ovs{tag}{k}" for k in ("r", "s", "m")}
+        self.links = {"s": (f"vr{tag}s", f"vs{tag}s", "10.231.1"), "m": (f"vr{tag}m", f"vm{tag}m", "10.231.2")}
+        self.procs: list[subprocess.Popen] = []
+
+    def up(self) -> None:
+        for ns in self.ns.values():
+            _run("ip", "netns", "add", ns)
+            _run("ip", "-n", ns, "link", "set", "lo", "up")
+        r = self.ns["r"]
+        for side, (rdev, dev, net) in self.links.items():
+            _run("ip", "link", "add", rdev, "netns", r, "type", "veth", "peer", "name", dev, "netns", self.ns[side])
+            _run("ip", "-n", r, "addr", "add", f"{net}.1/24", "dev", rdev)
+            _run("ip", "-n", self.ns[side], "addr", "add", f"{net}.2/24", "dev", dev)
+            _run("ip", "-n", r, "link", "set", rdev, "up")
+            _run("ip", "-n", self.ns[side], "link", "set", dev, "up")
+
+    def endpoint(self, side: str) -> str:
+        return f"tcp/{self.links[side][2]}.1:7447"
+
+    def partition(self, side: str, down: bool) -> None:
+        _run("ip", "-n", self.ns["r"], "link", "set", self.links[side][0], "down" if down else "up")
+
+    def spawn(self, side: str, args: list[str], log: Path) -> subprocess.Popen:
+        f = open(log, "ab")
+        p = subprocess.Popen(["ip", "netns", "exec", self.ns[side], sys.executable, *args], cwd=REPO,
+                             stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        f.close()
+        self.procs.append(p)
+        return p
+
+    def wait_port(self, side: str, host: str, port: int, timeout: float = 30) -> None:
+        code = f"import socket; socket.create_connection(('{host}', {port}), 1).close()"
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if _run("ip", "netns", "exec", self.ns[side], sys.executable, "-c", code, check=False).returncode == 0:
+                return
+            time.sleep(0.2)
+        raise TimeoutError(f"{host}:{port} not reachable from namespace {side}")
+
+    def down(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for ns in self.ns.values():
+            _run("ip", "netns", "del", ns, check=False)
+
+
+def _lines(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+@pytest.mark.slow
+def test_event_flow_across_namespaces_with_a_partitioned_supervisor(tmp_path):
+    reason = _netns_available()
+    if reason:
+        pytest.skip(reason)
+    net = Net()
+    try:
+        net.up()
+        net.spawn("r", ["-m", "services.cli", "router", "--listen", "tcp/0.0.0.0:7447"], tmp_path / "router.log")
+        net.wait_port("m", "10.231.2.1", 7447)
+        net.wait_port("s", "10.231.1.1", 7447)
+        net.spawn("s", ["-m", "services.cli", "supervisor", "--model", "paper", "--cell", "paper",
+                        "--connect", net.endpoint("s"), "--journal", str(tmp_path / "journal.sqlite")],
+                  tmp_path / "supervisor.log")
+        out = tmp_path / "machine.jsonl"
+        machine = net.spawn("m", ["-c", MACHINE, net.endpoint("m"), str(out), json.dumps(NOMINAL), "0.4"],
+                            tmp_path / "machine.log")
+        # partition the supervisor once three events went through
+        deadline = time.monotonic() + 90
+        while sum(1 for x in _lines(out) if x.get("accepted")) < 3:
+            assert machine.poll() is None, (tmp_path / "machine.log").read_text()
+            assert time.monotonic() < deadline, "no events before the partition: " + \
+                (tmp_path / "supervisor.log").read_text()[-2000:]
+            time.sleep(0.05)
+        net.partition("s", down=True)
+        t_down = time.time()
+        time.sleep(PARTITION_S)
+        t_up = time.time()
+        net.partition("s", down=False)
+        assert machine.wait(timeout=120) == 0, (tmp_path / "machine.log").read_text()
+
+        lines = _lines(out)
+        decisions = [x for x in lines if x["kind"] == "decision"]
+        accepted = [x for x in decisions if x["accepted"]]
+        slack = 0.2  # a reply already on its way through the router when the link went down
+        during = [x for x in accepted if t_down + slack < x["t_reply"] < t_up]
+        assert not during, f"controllable events granted during the partition: {during}"
+        tried = [x for x in lines if x["kind"] == "unreachable" and t_down < x["t_send"] < t_up]
+        assert tried, "the machine did not try to act during the partition"
+        assert [x["event"] for x in accepted] == [e for _, e in NOMINAL]
+
+        journal = [x for x in lines if x["kind"] == "journal"][0]["entries"]
+        events = [(e["machine"], e["event"]) for e in journal if e["kind"] == "event"]
+        assert events == NOMINAL, "journal differs from the run (lost or duplicated events)"
+        assert [e["supervisor_seq"] for e in journal] == list(range(1, len(journal) + 1))
+        in_partition = [e for e in journal if t_down + slack < e["at"] < t_up]
+        assert not in_partition, f"journal entries decided during the partition: {in_partition}"
+        # the sequence resumed after the heal: some event was accepted after t_up
+        assert any(x["t_reply"] >= t_up for x in accepted)
+        print(f"netns: partition {PARTITION_S:.0f} s, {len(tried)} unreachable attempts during it, "
+              f"{len(accepted)} events granted, first after the heal {min(x['t_reply'] for x in accepted if x['t_reply'] >= t_up) - t_up:.2f} s later")
+    finally:
+        net.down()
