@@ -23,15 +23,18 @@ def draw(tmap: TraversabilityMap, path: Path | str, waypoints=(), *, reference=N
 
     xmin, xmax, ymin, ymax = tmap.extent
     fig, ax = plt.subplots(figsize=(7.6, 7.0), dpi=110)
-    h = np.where(tmap.terrain_ok, tmap.height, np.nan)
     fits = tmap.free_any_yaw()
     lo, hi = (float(np.nanmin(tmap.height[fits])), float(np.nanmax(tmap.height[fits]))) if fits.any() else (0, 1)
+    # cells that can be stood on but lie far above every place a footprint fits (wall tops)
+    # are drawn as blocked: nothing can get there
+    standable = tmap.terrain_ok & (tmap.height <= hi + tmap.params.robot.climb)
+    h = np.where(standable, tmap.height, np.nan)
     im = ax.imshow(h, origin="lower", extent=(xmin, xmax, ymin, ymax), cmap="viridis", interpolation="nearest",
                    vmin=lo, vmax=max(hi, lo + 0.1))
-    blocked = np.where(~tmap.terrain_ok, 1.0, np.nan)
+    blocked = np.where(~standable, 1.0, np.nan)
     ax.imshow(blocked, origin="lower", extent=(xmin, xmax, ymin, ymax), cmap="Greys", vmin=0, vmax=1.2,
               interpolation="nearest")
-    nofit = np.where(tmap.terrain_ok & ~tmap.free_any_yaw(), 1.0, np.nan)
+    nofit = np.where(standable & ~fits, 1.0, np.nan)
     ax.imshow(nofit, origin="lower", extent=(xmin, xmax, ymin, ymax), cmap="Reds", vmin=0, vmax=3,
               alpha=0.55, interpolation="nearest")
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03, label="surface height [m]")
@@ -67,7 +70,11 @@ def draw(tmap: TraversabilityMap, path: Path | str, waypoints=(), *, reference=N
     ax.set_aspect("equal")
     if title:
         ax.set_title(title, fontsize=9)
-    ax.legend(loc="lower right", fontsize=7, framealpha=0.7)
+    from matplotlib.patches import Patch
+    handles, _ = ax.get_legend_handles_labels()
+    handles += [Patch(color="#3a3a3a", label="blocked: walls, edges, drops, belt"),
+                Patch(color="#c0606a", label="no footprint fits (any yaw)")]
+    ax.legend(handles=handles, loc="lower right", fontsize=7, framealpha=0.75)
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

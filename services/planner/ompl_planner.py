@@ -315,7 +315,7 @@ class Planner:
         if best is None:
             raise PlanFailure("timeout", f"no path found within the budget of {budget_s:.3g} s")
         poses = best
-        waypoints = self._densify(poses)
+        waypoints = self._face_travel(self._densify(poses), keep_goal_yaw=goal[2] is not None)
         # final check of what we hand out (the simplifier works through our validators, so
         # this never fails unless something is wrong with them)
         for a, b in zip(waypoints, waypoints[1:]):
@@ -324,6 +324,35 @@ class Planner:
         length = float(sum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(waypoints, waypoints[1:])))
         return PlanResult(ok=True, waypoints=waypoints, length=length, plan_s=time.perf_counter() - t0,
                           solve_s=solve_s, reference_length=ref_len)
+
+    def _face_travel(self, wps: list[Waypoint], keep_goal_yaw: bool) -> list[Waypoint]:
+        """Turn every inner waypoint to face the direction of travel where that keeps the
+        path valid (a quadruped walks forward best, and climbs stairs facing them); BIT*
+        treats yaw as a free coordinate, so its yaws are often sideways.  Greedy and safe:
+        a new yaw is kept only when its pose, the motion from the previous (final) waypoint
+        and the motion to the next (original) one are valid, so the path stays valid."""
+        out = [wps[0]]
+        last = len(wps) - 1
+        for k in range(1, len(wps)):
+            w = wps[k]
+            if k == last and keep_goal_yaw:
+                out.append(w)
+                continue
+            nxt = wps[min(k + 1, last)]
+            prv = wps[k - 1]
+            dx, dy = nxt.x - prv.x, nxt.y - prv.y
+            if k == last:
+                dx, dy = w.x - prv.x, w.y - prv.y
+            cand = w
+            if math.hypot(dx, dy) > 1e-9:
+                c = Waypoint(w.x, w.y, w.z, math.atan2(dy, dx))
+                p = out[-1]
+                if (self.state_valid(c.x, c.y, c.yaw)
+                        and self.motion_valid((p.x, p.y, p.yaw), (c.x, c.y, c.yaw))
+                        and (k == last or self.motion_valid((c.x, c.y, c.yaw), (nxt.x, nxt.y, nxt.yaw)))):
+                    cand = c
+            out.append(cand)
+        return out
 
     def _densify(self, poses: list[tuple[float, float, float]]) -> list[Waypoint]:
         """Waypoints every <= spacing metres along the path (yaw interpolated the short way
