@@ -92,14 +92,26 @@ def _hopcroft(tab: np.ndarray, cls: np.ndarray) -> np.ndarray:
     return out.astype(np.int64)
 
 
-def minstate(a: Automaton, *, name: str | None = None) -> Automaton:
-    """TCT MINSTATE on the reachable part, numbered in TCT order."""
+def minstate(a: Automaton, *, name: str | None = None, numbering: str = "bfs") -> Automaton:
+    """TCT MINSTATE: the minimal automaton of the reachable part (same closed and
+    marked language).
+
+    Numbered in BFS order by default; ``numbering="tct"`` orders the classes by
+    their smallest original state, exactly as TCT's MINSTATE numbers them.
+    """
+    if numbering not in ("bfs", "tct"):
+        raise ValueError(f"unknown numbering {numbering!r} (use 'bfs' or 'tct')")
     name = name or a.name
     if a.n_states == 0:
         return subautomaton(a, np.zeros(0, dtype=bool), name=name)
-    r = subautomaton(a, reachable(a), name=name)
+    r = subautomaton(a, reachable(a), name=name, numbering="tct")
     cls = equivalence_classes(r)
-    n_cls = int(cls.max()) + 1
+    # label classes by their smallest member (r keeps a's relative order)
+    _, first, cls = np.unique(cls, return_index=True, return_inverse=True)
+    rank = np.empty(first.size, dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+    cls = rank[cls]
+    n_cls = first.size
     rep = np.full(n_cls, r.n_states, dtype=np.int64)
     np.minimum.at(rep, cls, np.arange(r.n_states))
     is_rep = np.zeros(r.n_states, dtype=bool)
@@ -109,4 +121,6 @@ def minstate(a: Automaton, *, name: str | None = None) -> Automaton:
     q = Automaton(n_cls, trans, np.unique(cls[r.marked]), int(cls[r.initial]),
                   alphabet=r.alphabet, controllable=r.controllable, name=name,
                   event_names=r.event_names)
+    if numbering == "tct":
+        return q
     return subautomaton(q, np.ones(n_cls, dtype=bool), name=name)

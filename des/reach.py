@@ -40,13 +40,19 @@ def coreachable(a: Automaton) -> np.ndarray:
     return np.flatnonzero(bfs_mask(rptr, rsrc, a.marked))
 
 
-def subautomaton(a: Automaton, keep, *, name: str | None = None, with_states: bool = False):
+def subautomaton(a: Automaton, keep, *, name: str | None = None, with_states: bool = False,
+                 numbering: str = "bfs"):
     """The part of `a` on the states in `keep` (bool mask or ids) reachable from the
-    initial state through kept states, renumbered in TCT order (BFS, events by
-    increasing code). Empty automaton if the initial state is not kept.
+    initial state through kept states. Empty automaton if the initial state is
+    not kept.
 
+    ``numbering="bfs"``: renumbered in BFS order of discovery, events of a state
+    by increasing code (the initial state becomes 0). ``numbering="tct"``: the
+    kept states keep their relative order (TCT's compaction, as its TRIM does).
     With ``with_states=True`` also returns the original id of each new state.
     """
+    if numbering not in ("bfs", "tct"):
+        raise ValueError(f"unknown numbering {numbering!r} (use 'bfs' or 'tct')")
     keep = np.asarray(keep)
     if keep.dtype != bool:
         mask = np.zeros(a.n_states, dtype=bool)
@@ -57,7 +63,11 @@ def subautomaton(a: Automaton, keep, *, name: str | None = None, with_states: bo
         out = Automaton(0, [], [], 0, alphabet=a.alphabet, controllable=a.controllable,
                         name=name, event_names=a.event_names)
         return (out, np.zeros(0, dtype=np.int64)) if with_states else out
-    order = bfs_order(a.indptr, a.transitions[:, 2], a.initial, allowed=keep)
+    if numbering == "bfs":
+        order = bfs_order(a.indptr, a.transitions[:, 2], a.initial, allowed=keep)
+    else:
+        order = np.flatnonzero(bfs_mask(a.indptr, a.transitions[:, 2], [a.initial],
+                                        allowed=keep))
     number = np.full(a.n_states, -1, dtype=np.int64)
     number[order] = np.arange(order.size)
     pos = gather_edges(a.indptr, order)
@@ -69,17 +79,21 @@ def subautomaton(a: Automaton, keep, *, name: str | None = None, with_states: bo
     trans = np.stack((src[ok], rows[ok, 1], dst[ok]), axis=1)
     marked = np.flatnonzero(a.marked_mask[order])
     names = [a.state_names[i] for i in order] if a.state_names is not None else None
-    out = Automaton(order.size, trans, marked, 0, alphabet=a.alphabet,
+    out = Automaton(order.size, trans, marked, int(number[a.initial]), alphabet=a.alphabet,
                     controllable=a.controllable, name=name, event_names=a.event_names,
                     state_names=names, _trusted=True)
     return (out, order) if with_states else out
 
 
-def trim(a: Automaton, *, name: str | None = None) -> Automaton:
-    """TCT TRIM: the reachable and coreachable part, renumbered in TCT order."""
+def trim(a: Automaton, *, name: str | None = None, numbering: str = "bfs") -> Automaton:
+    """TCT TRIM: the reachable and coreachable part.
+
+    Numbered in BFS order by default; ``numbering="tct"`` keeps the states'
+    relative order, exactly as TCT's TRIM numbers them.
+    """
     if a.n_states == 0:
-        return subautomaton(a, np.zeros(0, dtype=bool), name=name)
-    return subautomaton(a, coreachable(a), name=name)
+        return subautomaton(a, np.zeros(0, dtype=bool), name=name, numbering=numbering)
+    return subautomaton(a, coreachable(a), name=name, numbering=numbering)
 
 
 def is_nonblocking(a: Automaton) -> bool:

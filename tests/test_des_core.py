@@ -477,3 +477,48 @@ def test_minstate_preserves_languages_and_is_minimal(a):
     mo = des.minimize.equivalence_classes(a, "moore").tolist()
     ho = des.minimize.equivalence_classes(a, "hopcroft").tolist()
     assert len(set(zip(mo, ho))) == len(set(mo)) == len(set(ho))
+
+
+def test_numbering_matches_tct_exactly(tmp_path, monkeypatch):
+    """SYNC and MEET number like TCT by default; TRIM, MINSTATE and SUPCON do with
+    numbering="tct" (and are isomorphic to TCT's result by default)."""
+    import random
+    pitct = pytest.importorskip("pitct")
+    monkeypatch.chdir(tmp_path)
+    pitct.init(str(tmp_path / "tct"), overwrite=True)
+
+    def put(name, a):
+        pitct.create(name, a.n_states, [tuple(r) for r in a.transitions.tolist()],
+                     a.marked.tolist())
+
+    def get(name):
+        return des.Automaton(pitct.statenum(name), [t[:3] for t in pitct.trans(name)],
+                             pitct.marker(name))
+
+    def same(x, y):
+        return (x.n_states, x.transition_list(), x.marked.tolist()) == \
+            (y.n_states, y.transition_list(), y.marked.tolist())
+
+    rng = random.Random(7)
+    for _ in range(40):
+        # alphabets = events on transitions, as TCT has no other notion of alphabet
+        a, b = (des.Automaton(n, [(s, e, rng.randrange(n)) for s in range(n) for e in evs
+                                  if rng.random() < 0.5],
+                              [s for s in range(n) if rng.random() < 0.4])
+                for n, evs in ((rng.randint(1, 6), [0, 1, 2, 3]),
+                               (rng.randint(1, 5), rng.sample([0, 1, 2, 3, 5], 3))))
+        put("A", a)
+        put("B", b)
+        pitct.sync("S", "A", "B")
+        assert same(get("S"), des.sync(a, b))
+        pitct.meet("M", "A", "B")
+        assert same(get("M"), des.meet(a, b))
+        pitct.trim("T", "A")
+        assert same(get("T"), des.trim(a, numbering="tct"))
+        assert des.isomorph(get("T"), des.trim(a))
+        pitct.minstate("N", "A")
+        assert same(get("N"), des.minstate(a, numbering="tct"))
+        pitct.supcon("C", "A", "B")
+        assert same(get("C"), des.supcon(a, b, numbering="tct"))
+        assert des.isomorph(get("C"), des.supcon(a, b))
+        assert pitct.nonconflict("A", "B") == des.nonconflict(a, b)
