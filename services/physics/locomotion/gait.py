@@ -32,7 +32,7 @@ class GaitPattern:
         return (1.0 - self.duty) * self.period
 
 
-TROT = GaitPattern("trot", period=0.40, duty=0.64, swing_height=0.06, max_speed=0.6)
+TROT = GaitPattern("trot", period=0.40, duty=0.70, swing_height=0.06, max_speed=0.6)
 STAIR_TROT = GaitPattern("stair_trot", period=0.45, duty=0.64, swing_height=0.08, max_speed=0.3)
 
 
