@@ -178,3 +178,16 @@ def test_up_streams_events_restarts_a_killed_supervisor_and_stops_on_ctrl_c(tmp_
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_up_with_physics_takes_the_initial_position_picture(tmp_path):
+    if not ServiceSpec("physics", (), "services.physics.cli").available():
+        pytest.skip("the physics service is not in this tree yet")
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "services.cli", "up", "--services", "supervisor,physics", "--until",
+                        "ready", "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stdout + p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    png = Path(s["snapshots"]["1-initial-position"]).read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
+    assert s["sim_s"] is not None  # the sim clock was seen

@@ -2,10 +2,10 @@
 
 Figure 6 shows: the initial position, the first goal reached, climbing the stairs, the
 second goal reached.  The bring-up asks `overseer/{cell}/sim/snapshot` for a PNG when the
-cell reaches each stage: before the delivery starts, on event 3 (first goal reached), on
-the robot's first rise of its trunk after event 9 (second goal started: it is on the
-stairs) or at the latest on event 11, and on event 11 (second goal reached).  Requests
-run in a worker thread so the event stream never waits for rendering.
+cell reaches each stage: before the delivery starts, on event 3 (first goal reached),
+when the robot's body state first says `floor: stairs` (or its trunk rose 0.15 m) after
+event 9 (second goal started), or at the latest on event 11, and on event 11 (second goal
+reached).  Requests run in a worker thread so the event stream never waits for rendering.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ STAGES = (
     ("3-climbing-the-stairs", "climbing the stairs"),
     ("4-second-goal-reached", "second goal reached"),
 )
+#: a SnapshotRequest (services/common/protocol/physics.py) of the overview camera
+SNAPSHOT_REQUEST = msgpack.packb({"v": 1, "camera": "overview", "width": 960, "height": 600})
 CLIMB_RISE = 0.15  # m of trunk rise after event 9 that counts as "on the stairs"
 
 
@@ -44,6 +46,15 @@ def png_from_reply(raw: bytes) -> bytes:
         if obj.get("ok") is False or "reason" in obj:
             raise ValueError(f"snapshot refused: {obj.get('reason', obj)}")
     raise ValueError("snapshot reply holds no PNG")
+
+
+def _floor(payload: bytes) -> str | None:
+    """BodyState.floor ("first" | "stairs" | "second") if the payload carries it."""
+    try:
+        obj = msgpack.unpackb(payload, raw=False)
+    except Exception:
+        return None
+    return obj.get("floor") if isinstance(obj, dict) else None
 
 
 def _trunk_z(payload: bytes) -> float | None:
@@ -110,7 +121,11 @@ class Figure6:
             self._sub = None
 
     def _on_body(self, sample) -> None:
-        z = _trunk_z(sample.payload.to_bytes())
+        raw = sample.payload.to_bytes()
+        if _floor(raw) == "stairs":
+            self.request(2)
+            return
+        z = _trunk_z(raw)
         if z is None:
             return
         if self._z0 is None:
@@ -134,7 +149,7 @@ class Figure6:
                 return
             try:
                 raw = None
-                for reply in self.session.get(key, timeout=20.0):
+                for reply in self.session.get(key, payload=SNAPSHOT_REQUEST, timeout=20.0):
                     if reply.ok is not None:
                         raw = reply.ok.payload.to_bytes()
                         break

@@ -135,6 +135,8 @@ class Bringup:
             raise BringupError(f"not ready after {self.wall:.0f} s: {', '.join(sorted(missing))} "
                                f"(no liveliness token); see {logs}")
         self.t_ready = self.wall
+        if self.figure is not None:
+            self.figure.request(0)  # the initial position, before anything moves
         self.say(f"up: all {len(names)} services alive after {self.t_ready:.1f} s: {', '.join(names)}")
 
     def _by_alive(self, alive_names) -> list[str]:
@@ -151,8 +153,6 @@ class Bringup:
 
     def deliver(self, timeout: float = 60.0) -> None:
         """Start a delivery with `overseer deliver` (retried until the first task accepts the goal)."""
-        if self.figure is not None:
-            self.figure.request(0)
         cmd = [sys.executable, "-m", "services.cli", "deliver", "--cell", self.opts.cell,
                "--connect", self.endpoint, *self.opts.deliver_args]
         deadline = time.monotonic() + timeout
