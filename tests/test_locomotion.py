@@ -162,7 +162,7 @@ def test_turns_ninety_degrees_in_place():
     assert math.hypot(s["x"], s["y"]) < 0.15 and not s["fallen"]
 
 
-@pytest.mark.parametrize("impulse, falls", [(4.0, False), (30.0, True)])
+@pytest.mark.parametrize("impulse, falls", [(8.0, False), (30.0, True)])
 def test_a_push_above_the_threshold_makes_it_fall_and_it_is_reported(impulse, falls):
     model, data, ctl = make()
     run(model, data, ctl, 1.0, BodyCommand(mode="stand"))
@@ -172,6 +172,8 @@ def test_a_push_above_the_threshold_makes_it_fall_and_it_is_reported(impulse, fa
     data.xfrc_applied[ctl.trunk] = 0.0
     s = run(model, data, ctl, 3.0)
     assert s["fallen"] is falls
+    if not falls:  # it caught itself with a few steps and stands still again
+        assert s["gait"] == "none" and abs(s["height"] - STAND_HEIGHT) < 0.02 and abs(s["roll"]) < 0.03
     if falls:  # the robot service's reset_robot stands it up again
         ctl.reset_pose(data, 0.0, 0.0, 0.0)
         s = run(model, data, ctl, 2.0, BodyCommand(mode="stand"))

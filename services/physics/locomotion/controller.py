@@ -77,6 +77,7 @@ YAW_LEASH = 0.15  # rad
 RAIBERT_GAIN = 0.22  # s, foothold shift per m/s of velocity error
 VEL_FILTER = 0.02  # s, time constant of the measured-velocity filter (foothold feedback)
 LANDING_PRESS = 0.01  # m, swing ends this far below the surface so the foot lands firmly
+CATCH_SPEED = 0.12  # m/s of unintended trunk speed that makes a standing robot step
 ROUGH = 0.035  # m, terrain height spread that selects the stair gait
 NOMINAL_FEET = np.array([[0.24, 0.134], [0.24, -0.134], [-0.24, 0.134], [-0.24, -0.134]])
 FOLDED = np.array([0.0, 1.2, -2.5])  # joint targets after a fall (limbs tucked in)
@@ -341,6 +342,8 @@ class LocomotionController:
         # -- gait clock: run while asked to move, stop with all feet down once at rest
         moving = np.hypot(*target_v) > 1e-3 or abs(target_w) > 1e-3 or np.hypot(*self.v_ref) > 1e-3 \
             or abs(self.wz_ref) > 1e-3
+        if cmd.mode != "lie" and np.hypot(*vel_xy) > CATCH_SPEED and abs(self.h_ref - h_target) < 0.03:
+            moving = True  # balance reflex: a shove starts the gait, the footholds catch the body
         if moving:
             self.idle = 0.0
             self.clock.running = True
