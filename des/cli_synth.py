@@ -22,7 +22,7 @@ from pathlib import Path
 import des
 from des.explain import Explainer
 from des.io_ads import write_ads
-from des.io_dot import dot_available, render, write_dot
+from des.io_dot import dot_available, layout_engine, render, write_dot
 from des.io_json import write_json
 from des.model import ModelError, load_cell
 
@@ -98,6 +98,14 @@ def _size(a) -> str:
 
 
 def run(args) -> int:
+    try:
+        return _run(args)
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
+
+
+def _run(args) -> int:
     prog = Progress(enabled=not args.quiet)
     prog.start(f"load model {args.model}")
     try:
@@ -150,19 +158,16 @@ def run(args) -> int:
 
     print(f"nonblocking: {'yes' if nonblocking else 'NO'}; controllable: "
           f"{'yes' if controllable else 'NO (' + str(controllable) + ')'}")
-    try:
-        run_states = cell.nominal_run()
-    except ValueError as exc:
-        print(f"nominal run: not possible: {exc}")
-    else:
-        if run_states is not None:
-            events = cell.nominal if cell.nominal is not None else []
-            how = f"events {' '.join(map(str, events))}" if events else "lowest controllable events"
-            back = ""
-            if events:
-                end = sup.next_state(run_states[-1], events[-1])
-                back = f" -> {end}" if end is not None else ""
-            print(f"nominal run ({how}): {'-'.join(map(str, run_states))}{back}")
+    if cell.nominal:
+        try:
+            run_states = cell.nominal_run()
+        except ValueError as exc:
+            print(f"nominal run: not possible: {exc}")
+        else:
+            end = sup.next_state(run_states[-1], cell.nominal[-1])
+            back = f" -> {end}" if end is not None else ""
+            print(f"nominal run (events {' '.join(map(str, cell.nominal))}): "
+                  f"{'-'.join(map(str, run_states))}{back}")
 
     print()
     print("specifications:")
@@ -218,7 +223,8 @@ def _write(cell, plant, spec, sup, condat, out: Path, args, prog, explainer) -> 
             full = f"{title}: {a.n_states} states, {a.n_transitions} transitions"
             written.append(write_dot(a, out / f"{stem}.dot", title=full))
             if can_draw and a.n_states <= args.max_draw:
-                written.append(render(written[-1].read_text(), out / f"{stem}.svg"))
+                written.append(render(written[-1].read_text(), out / f"{stem}.svg",
+                                      engine=layout_engine(a)))
             elif can_draw:
                 skipped.append(stem)
     except OSError as exc:

@@ -85,20 +85,21 @@ class Explanation:
 
     def brief(self) -> str:
         """One line, for listings of control data."""
-        by = f" by {', '.join(self.specs)}" if self.specs else ""
+        by = ", ".join(self.specs) if self.specs else "the specification"
+        verb = "forbid" if len(self.specs) > 1 else "forbids"
         if self.kind == "spec":
-            return f"forbidden{by} here"
+            return f"forbidden by {by}"
         if self.kind == "allowed":
             return "not required by the specification (this supervisor is stricter than SUPCON's)"
         tail = self.string
         if self.kind == "violation":
             unc, bad = tail[:-1], tail[-1]
-            path = f"then {_fmt(unc)} " if unc else ""
-            return f"{path}then uncontrollable {bad} is possible but forbidden{by}"
-        path = f"then {_fmt(tail)} " if tail else ""
-        what = "a deadlock: no marked state reachable at all" if self.absolute else \
-            "a state that cannot reach a marked state without a forbidden step"
-        return f"{path}leads to {what}" + (f" ({self.end_state})" if self.end_state else "")
+            path = f"then uncontrollable {_fmt(unc)}, " if unc else "then "
+            return f"{path}uncontrollable {bad} could follow, which {by} {verb}"
+        path = f"then uncontrollable {_fmt(tail)}: " if tail else ""
+        what = "deadlock, no marked state reachable" if self.absolute else \
+            "blocking, every way to a marked state passes a forbidden step"
+        return f"{path}{what}" + (f" ({self.end_state})" if self.end_state else "")
 
     def __str__(self) -> str:
         if self.event is None:
@@ -117,12 +118,14 @@ class Explanation:
                 f"{self.event} is disabled: "
         if self.kind == "spec":
             by = ", ".join(self.specs) if self.specs else "the specification"
-            return where + f"{by} forbids it after this string."
+            verb = "forbid" if len(self.specs) > 1 else "forbids"
+            return where + f"{by} {verb} it after this string."
         if self.kind == "allowed":
             return where + "the specification would allow it (SUPCON does not disable it)."
         if self.kind == "violation":
             unc, bad = self.string[:-1], self.string[-1]
-            by = f", which {', '.join(self.specs)} forbids" if self.specs else \
+            verb = "forbid" if len(self.specs) > 1 else "forbids"
+            by = f", which {', '.join(self.specs)} {verb}" if self.specs else \
                 ", which the specification forbids"
             mid = f" the uncontrollable string {_fmt(unc)} and then" if unc else ""
             return (where + f"after it,{mid} the uncontrollable event {bad} can occur{by}; "

@@ -15,6 +15,7 @@ from pathlib import Path
 from des.automaton import Automaton
 
 BIG_GRAPH = 80  # transitions above which the layout trades polish for speed
+HUGE_GRAPH = 300  # transitions above which `dot` takes many seconds: use `sfdp`
 
 
 def _quote(text: str) -> str:
@@ -74,10 +75,17 @@ def dot_available() -> bool:
     return shutil.which("dot") is not None
 
 
-def render(a_or_dot, path, *, format: str | None = None, **kwargs) -> Path:
+def layout_engine(a: Automaton) -> str:
+    """Graphviz engine for drawing `a`: layered `dot`, or force-directed `sfdp` when big."""
+    return "sfdp" if a.n_transitions > HUGE_GRAPH else "dot"
+
+
+def render(a_or_dot, path, *, format: str | None = None, engine: str | None = None,
+           **kwargs) -> Path:
     """Draw an automaton (or DOT text) to `path`; the format defaults to its suffix.
 
-    Raises RuntimeError when `dot` is missing, saying what to install.
+    The engine defaults to `layout_engine(a)` (``"dot"`` for DOT text).  Raises
+    RuntimeError when Graphviz is missing, saying what to install.
     """
     import graphviz
 
@@ -88,7 +96,13 @@ def render(a_or_dot, path, *, format: str | None = None, **kwargs) -> Path:
     if not dot_available():
         raise RuntimeError("Graphviz's `dot` is not installed (apt-get install graphviz); "
                            "the .dot file can still be drawn elsewhere")
-    text = a_or_dot if isinstance(a_or_dot, str) else to_dot(a_or_dot, **kwargs)
-    data = graphviz.Source(text).pipe(format=fmt)
+    if isinstance(a_or_dot, str):
+        text, engine = a_or_dot, engine or "dot"
+    else:
+        text, engine = to_dot(a_or_dot, **kwargs), engine or layout_engine(a_or_dot)
+    source = graphviz.Source(text, engine=engine)
+    if engine == "sfdp":
+        source = graphviz.Source(text.replace("{\n", "{\n  overlap=prism;\n", 1), engine=engine)
+    data = source.pipe(format=fmt)
     path.write_bytes(data)
     return path

@@ -41,7 +41,7 @@ def test_violation_after_an_uncontrollable_string():
     sup = des.supcon(plant, spec)
     why = Explainer(plant, spec, supervisor=sup).why(0, 1)
     assert why.kind == "violation" and why.codes == [1, 2, 4]
-    assert "then 2 then uncontrollable 4 is possible but forbidden" in why.brief()
+    assert why.brief() == "then uncontrollable 2, uncontrollable 4 could follow, which the specification forbids"
 
 
 def test_spec_forbids_directly_and_names_the_component():

@@ -278,3 +278,15 @@ def test_render_svg_and_png(tmp_path):
     assert b"<svg" in svg.read_bytes() and b"1 go" in svg.read_bytes()
     png = render(a, tmp_path / "a.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.skipif(not dot_available(), reason="Graphviz dot not installed")
+def test_render_big_automaton_uses_sfdp(tmp_path):
+    from des.io_dot import layout_engine
+
+    n = 120
+    rows = [(s, e, (s * 7 + e) % n) for s in range(n) for e in (1, 2, 3)]
+    a = des.Automaton(n, rows, marked=[0])
+    assert layout_engine(a) == "sfdp"
+    svg = render(a, tmp_path / "big.svg").read_text()
+    assert svg.count("class=\"edge\"") == a.n_transitions + 1

@@ -183,7 +183,7 @@ def test_overseer_synth_explain(tmp_path, capsys):
     assert overseer(["synth", str(PAPER), "--out", str(tmp_path), "--explain", "--quiet"]) == 0
     text = capsys.readouterr().out
     assert ("In supervisor state 4 (reached by 1 3 5), 21 (box is on the robot) is disabled: "
-            "spec1, spec3 forbids it") in text
+            "spec1, spec3 forbid it") in text
 
 
 def test_overseer_synth_bad_model(tmp_path, capsys):
@@ -312,3 +312,36 @@ def test_several_problems_are_all_reported(tmp_path):
         parse_cell(text, file="two.toml")
     assert len(info.value.problems) == 2
     assert "unknown event 25" in str(info.value) and "'Broken'" in str(info.value)
+
+
+# ------------------------------------------------------------ transfer line
+def test_transfer_line_model_is_the_reference_problem():
+    """Plain-automaton specs (buffers) with the other events self-looped, as the
+    transfer line of des.examples builds them by hand."""
+    from des.examples import transfer_line_problem
+
+    cell = load_cell("transfer_line")
+    plant, spec = transfer_line_problem(4)
+    assert des.isomorph(cell.plant().with_(event_names={}), plant)
+    assert des.isomorph(cell.spec().with_(event_names={}), spec)
+    sup = cell.supervisor()
+    assert (sup.n_states, sup.n_transitions) == (des.supcon(plant, spec).n_states,
+                                                 des.supcon(plant, spec).n_transitions)
+    assert cell.specs["buffer1"].alphabet == tuple(cell.alphabet)
+
+
+def test_transfer_line_explains_an_overflow(tmp_path, capsys):
+    from des.explain import Explainer
+
+    cell = load_cell("transfer_line")
+    sup = cell.supervisor()
+    ex = Explainer(cell.plant(), cell.spec(), specs=cell.specs, supervisor=sup)
+    whys = [ex.why(x, 11) for x, evs in ex.control_data().items() if 11 in evs
+            and ex.why(x, 11).kind == "violation"]
+    assert whys, "start1 is disabled somewhere because done1 would overflow buffer 1"
+    for why in whys:
+        assert [s.code for s in why.string] == [12] and why.specs == ("buffer1",)
+        assert sup.state_names[why.state].split(", ")[0] == "idle"
+    assert overseer(["synth", "transfer_line", "--out", str(tmp_path), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "11 start1  then uncontrollable 12 (done1) could follow, which buffer1 forbids" in out
