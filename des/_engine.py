@@ -188,7 +188,15 @@ def explore(sizes: Sequence[int], tables: Sequence[np.ndarray],
     space = int(np.prod([int(s) for s in sizes], dtype=object))
     index = _DenseIndex(space, np.int32 if space < 1 << 31 else np.int64) \
         if space <= DENSE_CODE_LIMIT else _SortedIndex()
-    tables = [np.ascontiguousarray(t, dtype=np.int64) for t in tables]
+    code_dtype = np.int32 if space < 1 << 31 else np.int64
+    n_comp = len(sizes)
+    # every component in every event (MEET, SUPCON): one gather per component
+    # covers all events at once; otherwise loop over events, participants only
+    all_in = all(len(p) == n_comp for p in participants)
+    if all_in:
+        tables = [np.ascontiguousarray(t, dtype=code_dtype) for t in tables]
+    else:
+        tables = [np.ascontiguousarray(t, dtype=np.int64) for t in tables]
     init_code = int(sum(int(s) * int(r) for s, r in zip(initial, radix)))
     first = np.array([init_code], dtype=np.int64)
     index.add(first, 0)
@@ -208,21 +216,32 @@ def explore(sizes: Sequence[int], tables: Sequence[np.ndarray],
             else:
                 stop = np.zeros(f.size, dtype=bool)
             pruned_parts.append(stop)
-            grid = np.full((f.size, k_events), -1, dtype=np.int64)
             live = ~stop
-            for k in range(k_events):
-                ok = live.copy()
-                delta = np.zeros(f.size, dtype=np.int64)
-                for c in participants[k]:
-                    t = tables[c][states[c], k]
-                    ok &= t >= 0
-                    delta += (t - states[c]) * radix[c]
-                grid[ok, k] = f[ok] + delta[ok]
-            valid = grid >= 0
+            if all_in:
+                grid = np.zeros((f.size, k_events), dtype=code_dtype)
+                valid = np.repeat(live[:, None], k_events, axis=1)
+                for c in range(n_comp):
+                    succ = tables[c][states[c]]
+                    valid &= succ >= 0
+                    if radix[c] != 1:
+                        succ *= code_dtype(radix[c])
+                    grid += succ
+                    del succ
+            else:
+                grid = np.full((f.size, k_events), -1, dtype=np.int64)
+                for k in range(k_events):
+                    ok = live.copy()
+                    delta = np.zeros(f.size, dtype=np.int64)
+                    for c in participants[k]:
+                        t = tables[c][states[c], k]
+                        ok &= t >= 0
+                        delta += (t - states[c]) * radix[c]
+                    grid[ok, k] = f[ok] + delta[ok]
+                valid = grid >= 0
             counts_parts.append(valid.sum(axis=1))
-            rows, cols = np.nonzero(valid)
-            dcodes = grid[rows, cols]
-            del grid, valid, rows
+            cols = np.nonzero(valid)[1]
+            dcodes = grid[valid].astype(np.int64, copy=False)
+            del grid, valid
             idx = index.lookup(dcodes)
             unknown = idx < 0
             if unknown.any():

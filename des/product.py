@@ -128,8 +128,12 @@ def _product(automata: Sequence[Automaton], mode: str, name: str | None,
         participants = [[c for c, al in enumerate(alphabets) if e in al] for e in alphabet]
     else:
         participants = [list(range(len(automata))) for _ in alphabet]
+    report = None
+    if progress is not None:
+        def report(count, frontier):
+            progress(f"{mode}: {count} states, frontier {frontier}")
     ex = explore([a.n_states for a in automata], tables, participants,
-                 [a.initial for a in automata], progress=progress)
+                 [a.initial for a in automata], progress=report)
     states = np.stack([ex.component_states(c) for c in range(len(automata))], axis=1)
     marked = np.ones(ex.n_states, dtype=bool)
     for c, a in enumerate(automata):
@@ -156,7 +160,7 @@ def sync(*automata: Automaton, with_states: bool = False, name: str | None = Non
          progress=None):
     """TCT SYNC: synchronous product (shared events synchronise, alphabet = union).
 
-    With ``with_states=True`` returns ``(automaton, states)`` where ``states`` is an
+    `progress`, if given, is called with a short message after each BFS level. With ``with_states=True`` returns ``(automaton, states)`` where ``states`` is an
     ``(n_states, len(automata))`` int array: the component states of each state.
     """
     return _fold(list(automata), "sync", name, with_states, progress)
