@@ -165,10 +165,15 @@ class LocomotionController:
 
     def step(self) -> None:
         """Run a control tick if one is due (call before every mj_step)."""
-        if self.data.time + 1e-9 < self._next_tick:
-            return
-        self._next_tick = max(self._next_tick + self.control_period, self.data.time + 0.5 * self.control_period)
-        self._update(self.control_period)
+        now = self.data.time
+        if now + 1e-9 < self._next_tick:
+            if self._next_tick - now <= 2.0 * self.control_period:
+                return
+            self._reset_internal()  # the simulation was reset to an earlier time
+        dt = self.control_period if self._last_tick is None else min(max(now - self._last_tick, 0.0), 0.05)
+        self._last_tick = now
+        self._next_tick = max(self._next_tick + self.control_period, now + 0.5 * self.control_period)
+        self._update(dt)
 
     def state(self) -> dict:
         pos, rot = self._pose()
@@ -267,6 +272,7 @@ class LocomotionController:
         self.rough_timer = 0.0
         self.fallen = False
         self._next_tick = self.data.time
+        self._last_tick = None
 
     def _select_gait(self, pos, yaw, dt) -> GaitPattern:
         """Stair gait when the ground under the feet or just ahead is uneven."""
