@@ -71,8 +71,13 @@ class Automaton:
         arr = _as_transition_array(transitions)
         if not _trusted:
             arr = self._validated(name, n_states, arr)
-        marked_arr = np.unique(np.asarray(list(marked) if not isinstance(marked, np.ndarray)
-                                          else marked, dtype=np.int64))
+        marked_in = np.asarray(list(marked) if not isinstance(marked, np.ndarray) else marked)
+        if marked_in.dtype == bool:
+            if marked_in.shape != (n_states,):
+                raise ValueError(f"{name}: a boolean `marked` mask needs {n_states} entries, "
+                                 f"got shape {marked_in.shape}")
+            marked_in = np.flatnonzero(marked_in)
+        marked_arr = np.unique(marked_in.astype(np.int64))
         if marked_arr.size and (marked_arr[0] < 0 or marked_arr[-1] >= n_states):
             bad = int(marked_arr[0] if marked_arr[0] < 0 else marked_arr[-1])
             raise ValueError(f"{name}: marked state {bad} out of range 0..{n_states - 1}")

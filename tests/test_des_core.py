@@ -60,6 +60,29 @@ def test_automaton_rejects_bad_input(kwargs, message):
         des.Automaton(**kwargs)
 
 
+def test_marked_as_boolean_mask():
+    a = des.Automaton(3, [(0, 1, 1)], marked=np.array([True, False, True]))
+    assert a.marked.tolist() == [0, 2]
+    with pytest.raises(ValueError, match="boolean `marked` mask needs 3 entries"):
+        des.Automaton(3, [], marked=np.array([True, False]))
+
+
+def test_products_without_events_and_of_one_automaton():
+    lone = des.Automaton(2, [], marked=[0])
+    assert (des.sync(lone).n_states, des.meet(lone, lone).n_states) == (1, 1)
+    a = des.Automaton(3, [(0, 1, 2), (1, 1, 0)], marked=[2])      # state 1 unreachable
+    assert rows(des.sync(a)) == [(0, 1, 1)]
+
+
+def test_sparse_code_index_gives_the_same_products(monkeypatch):
+    import des._engine as engine
+    plant, spec = transfer_line_problem(4)
+    dense = (des.supcon(plant, spec), des.sync(*transfer_line(4)[0]))
+    monkeypatch.setattr(engine, "DENSE_CODE_LIMIT", 1)
+    sparse = (des.supcon(plant, spec), des.sync(*transfer_line(4)[0]))
+    assert dense[0] == sparse[0] and dense[1] == sparse[1]
+
+
 def test_empty_automaton_and_equality():
     e = des.Automaton(0)
     assert e.n_states == 0 and e.is_empty and e.n_transitions == 0
