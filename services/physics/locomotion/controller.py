@@ -4,43 +4,55 @@ It reads the robot's state from MuJoCo (trunk pose and velocity, joint angles, f
 positions; what a real robot gets from its IMU and leg odometry), and writes joint
 position targets to the robot's 12 position servos (``data.ctrl`` only).  The robot
 stands and walks through its foot contacts alone: nothing here writes the trunk's pose
-or velocity or applies external forces.
+or velocity or applies external forces (``reset_pose`` is the one exception, for the
+operator's pick-up of a fallen robot, never called while walking).
 
-Structure, per control tick (200 Hz by default; ``step()`` may be called before every
-``mj_step`` and returns at once between ticks):
+Structure, per control tick (every 5 ms of simulation time; ``step()`` is meant to be
+called before every ``mj_step`` and returns at once between ticks):
 
 * command filtering: the commanded velocity is approached with bounded acceleration
-  (smooth start and stop), height with bounded speed;
-* gait: a trot on flat ground, a slower trot with higher swing on stairs (chosen from
-  the terrain under and ahead of the feet); the clock stops only when every foot is on
-  the ground, after the robot has come to rest;
+  (smooth start and stop), height with bounded speed; from lying the robot stands up
+  before it walks, and it stops stepping before it crouches to lie;
+* gait (`gait`): a trot on flat ground (0.40 s, duty 0.70); a slower trot on stairs
+  (0.45 s, duty 0.64, 8 cm swing clearance, at most 0.3 m/s), chosen when the terrain
+  under the feet or 0.45-0.6 m ahead differs by more than 3.5 cm; the clock stops only
+  at a phase with all four feet down, one gait period after the robot has come to rest;
+  a standing robot shoved faster than CATCH_SPEED starts stepping to catch itself;
 * body reference: a desired trunk pose that integrates the commanded velocity (kept
-  within a few centimetres of the measured pose), at the commanded height above the
-  terrain under the feet, pitched with the terrain's slope, level in roll;
+  within BODY_LEASH of the measured pose), at the commanded height above the terrain
+  under the feet, pitched with the slope between front and rear footholds, level in roll;
 * stance legs: each keeps its foot where it touched down; the leg's target is that point
   expressed in the *desired* trunk frame, so the stance legs move the body toward its
   reference pose (position, height and attitude control through the contacts);
-* swing legs: lift-off point to a Raibert foothold (hip position at touchdown + half a
-  stance of the commanded velocity + a velocity-error correction), moved to a flat
-  spot away from step edges by ray casts (`terrain.HeightMap`), over a trajectory whose
-  apex clears the terrain in between (`swing.swing_point`);
+* swing legs (`swing`): lift-off point to a Raibert foothold (hip position at touchdown +
+  half a stance of the commanded velocity + a velocity-error correction), moved to a
+  flat spot at least 5 cm from step edges by ray casts (`terrain.HeightMap`, static
+  building only), over a trajectory whose apex clears the terrain in between; replanned
+  once at 30 % of the swing;
 * inverse kinematics with Pinocchio (`kinematics.LegKinematics`, from the same MJCF),
   plus a stance-force feed-forward (J^T f with the weight shared by the stance feet)
-  folded into the servo targets as ``q + tau / kp``.
+  folded into the servo targets as ``q + tau / kp``;
+* falls are detected (|roll| or |pitch| > 0.5 rad, or the trunk centre < 0.12 m above the
+  surface under it); a fallen robot tucks its legs in and waits for ``reset_pose``.
 
 Interface (used by the physics service)::
 
     from services.physics.locomotion import LocomotionController, BodyCommand
     ctl = LocomotionController(model, data, prefix="")  # prefix of the attached robot's names
     ctl.set_command(BodyCommand(vx=0.3, vy=0.0, wz=0.0, height=None, mode="walk"))
-    ctl.step()        # before every mj_step (runs at 200 Hz of sim time); writes data.ctrl only
-    ctl.state()       # dict: x, y, z, yaw, vx, vy, wz, roll, pitch, height, tray_z, fallen, mode, gait, phase
+    ctl.step()        # before every mj_step (ticks at 200 Hz of sim time); writes data.ctrl only
+    ctl.state()       # dict: x, y, z, yaw, vx, vy, wz (twist in the heading frame), roll, pitch,
+                      #       height (above the surface below), tray_z, fallen, mode,
+                      #       gait ("trot" | "stair_trot" | "none" when not stepping), phase
     ctl.reset_pose(data, x=0, y=0, yaw=0)  # only for the service's reset_robot: stand it up there
+                      # (optional ground=z if the floor below the trunk is not the target floor)
 
-``BodyCommand.vx/vy`` are in the robot's heading frame (m/s), ``wz`` in rad/s, ``height``
-is the trunk centre above the ground (m; None = STAND_HEIGHT); ``mode`` is one of
-walk | stand | lie.  ``lie`` lowers the trunk so that the tray's top is at
-DOCK_TRAY_HEIGHT above the ground (the conveyor belt's end is built at that height).
+``BodyCommand.vx/vy`` are in the robot's heading frame (m/s, |v| capped at 0.6, 0.3 on
+stairs), ``wz`` in rad/s (capped at 1.0), ``height`` is the trunk centre above the
+ground (m, 0.28-0.42; None = STAND_HEIGHT 0.38); ``mode`` is one of walk | stand | lie.
+``lie`` lowers the trunk to LIE_HEIGHT so that the tray's top is at DOCK_TRAY_HEIGHT
+(0.26 m) above the ground: the conveyor belt's end is built relative to it.  Bad
+commands raise ValueError when the BodyCommand is built and change nothing.
 """
 
 from __future__ import annotations
