@@ -195,3 +195,30 @@ def test_malformed_payloads_are_answered_or_ignored_and_the_loop_survives(cell):
     s.put(keys.body_cmd(name, "robot"), BodyCommand(mode="stand").encode())
     body.wait(lambda m: m.mode == "stand" and m.height > 0.34)
     assert any("ignored" in line for line in cell["output"])
+
+
+def test_rate_argument_accepts_real_time_factors_and_max():
+    import argparse
+
+    from services.physics.cli import parse_rate
+
+    assert parse_rate("max") is None and parse_rate("MAX") is None
+    assert parse_rate("1") == 1.0 and parse_rate("7.5") == 7.5
+    for bad in ("0", "-2", "fast", "inf", "nan", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="positive number or 'max'"):
+            parse_rate(bad)
+
+
+def test_snapshot_command_writes_a_png_and_exits(tmp_path):
+    out = tmp_path / "world.png"
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "physics", "--snapshot", str(out), "--width", "320",
+                           "--height", "200", "--settle", "0.2", "--controller", "pd"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "MUJOCO_GL": "osmesa"})
+    assert proc.returncode == 0, proc.stderr
+    assert png_size(out.read_bytes()) == (320, 200)
+    assert "wrote" in proc.stdout
+    bad = subprocess.run([sys.executable, "-m", "services.cli", "physics", "--snapshot", str(out), "--camera", "nope",
+                          "--controller", "pd", "--settle", "0"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown camera" in bad.stderr

@@ -217,8 +217,8 @@ class PhysicsService:
                 self._apply_commands()
                 sim.step(STEPS_PER_TICK)
                 now = time.monotonic()
-                if sim.time >= next_pub and now - last_pub_wall >= 1.0 / MAX_WALL_RATE:
-                    next_pub = sim.time + self.state_period
+                if sim.time >= next_pub - 1e-6 and now - last_pub_wall >= 1.0 / MAX_WALL_RATE:
+                    next_pub = max(next_pub + self.state_period, sim.time + 0.5 * self.state_period)
                     last_pub_wall = now
                     self._publish()
                 if now - rate_wall >= 1.0:
