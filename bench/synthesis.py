@@ -138,6 +138,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tct-max", type=int, default=7,
                     help="largest n for TCT (TCT needs ~200 s at n=8; default 7)")
     ap.add_argument("--timeout", type=float, default=900.0, help="per-run timeout, seconds")
+    ap.add_argument("--json", metavar="PATH", help="also write the measurements as JSON")
     ap.add_argument("--worker", nargs=2, metavar=("TOOL", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
@@ -189,6 +190,11 @@ def main(argv=None) -> int:
     print("seconds: SUPCON alone (inputs built beforehand); peak: ru_maxrss of the des run "
           "(interpreter, inputs and result included). Target: des/faudes <= 0.25 at n=9, 10; "
           "des peak < 4096 MiB at n=10.")
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            {"cpus": os.cpu_count(), "runs": [{"n": n, "agree": not bad, **res}
+                                              for n, res, bad in rows]}, indent=2))
+        print(f"measurements written to {args.json}")
     if mismatch:
         print("MISMATCH: the tools disagree on supervisor sizes (see above)")
         return 1
