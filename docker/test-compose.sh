@@ -1,0 +1,141 @@
+#!/usr/bin/env bash
+# The docker CI stage: build the image without any registry (debootstrap base + host
+# wheelhouse) and run the cell with docker compose, for real.
+#
+# Proves, with the services the tree has:
+#   1. the image builds (base image cached under /var/cache/overseer between runs);
+#   2. router, supervisor, physics, planner (and the machines, when they exist) come up
+#      and turn healthy through their liveliness tokens (`overseer health`);
+#   3. an event submitted from another container is accepted by the supervisor;
+#   4. SIGKILL of the supervisor's process: `restart: unless-stopped` brings it back,
+#      and the journal on the `journal` volume gives it the same state and seq;
+#   5. with every machine present: `deliver` runs one delivery and event 13 is accepted.
+#
+#   docker/test-compose.sh            env: KEEP=1 (leave the project up), DELIVERY_TIMEOUT
+set -uo pipefail
+cd "$(dirname "$0")/.."
+export OVERSEER_IMAGE=${OVERSEER_IMAGE:-overseer:local}
+PROJECT=${PROJECT:-overseerci$$}
+DELIVERY_TIMEOUT=${DELIVERY_TIMEOUT:-900}
+T0=$(date +%s)
+started_dockerd=""
+fail() { echo "test-compose: FAIL: $*" >&2; exit 1; }
+step() { echo "test-compose: [$(( $(date +%s) - T0 )) s] $*"; }
+
+# ---------------------------------------------------------------- engine
+scripts/ci-docker-deps.sh || fail "cannot install the docker packages"
+if ! docker info >/dev/null 2>&1; then
+  mkdir -p /var/log/overseer
+  step "starting dockerd (log /var/log/overseer/dockerd.log)"
+  setsid dockerd >/var/log/overseer/dockerd.log 2>&1 < /dev/null &
+  started_dockerd=$!
+  for _ in $(seq 1 60); do docker info >/dev/null 2>&1 && break; sleep 0.5; done
+  docker info >/dev/null 2>&1 || { tail -20 /var/log/overseer/dockerd.log >&2; fail "dockerd did not start"; }
+fi
+if docker compose version >/dev/null 2>&1; then COMPOSE=(docker compose); else COMPOSE=(docker-compose); fi
+dc() { "${COMPOSE[@]}" -p "$PROJECT" -f docker/compose.yaml "$@"; }
+probe() { dc run --rm --no-deps -T deliver "$@" 2> >(grep -v -E '^(Creating|Starting) .*_run' >&2); }  # an overseer command in a fresh container on the cell's network
+
+cleanup() {
+  if [ "${KEEP:-0}" != 1 ]; then
+    mkdir -p out/compose
+    dc logs --no-color >out/compose/compose.log 2>&1 || true
+    dc down -v --remove-orphans >/dev/null 2>&1 || true
+  fi
+  if [ -n "$started_dockerd" ] && [ "${KEEP:-0}" != 1 ]; then
+    kill "$started_dockerd" 2>/dev/null; wait "$started_dockerd" 2>/dev/null
+  fi
+}
+trap cleanup EXIT
+trap 'exit 143' TERM INT
+
+# ---------------------------------------------------------------- image
+step "building the image ($OVERSEER_IMAGE)"
+docker/build-image.sh "$OVERSEER_IMAGE" || fail "image build failed"
+step "image built"
+
+# which services the tree has (the image holds the same tree)
+mapfile -t services < <(.venv/bin/python - <<'EOF'
+from services.bringup.cell import cell_services
+for name, spec in cell_services("paper", endpoint="x", journal="x").items():
+    if name != "dashboard" and spec.available():
+        print(name)
+EOF
+)
+machines_ok=1
+for m in conveyor first_task second_task; do [[ " ${services[*]} " == *" $m "* ]] || machines_ok=0; done
+step "services in this tree: ${services[*]}"
+
+wait_healthy() {  # name timeout
+  local cid status
+  cid=$(dc ps -q "$1")
+  for _ in $(seq 1 "$2"); do
+    status=$(docker inspect -f '{{if .State.Health}}{{.State.Health.Status}}{{else}}{{.State.Status}}{{end}}' "$cid" 2>/dev/null)
+    [ "$status" = healthy ] && return 0
+    sleep 1
+  done
+  echo "test-compose: $1 is '$status' after $2 s; its log:" >&2
+  dc logs --no-color --tail 40 "$1" >&2
+  return 1
+}
+
+# ---------------------------------------------------------------- the cell
+step "compose up: ${services[*]}"
+dc up -d "${services[@]}" >/dev/null 2>&1 || { dc up -d "${services[@]}"; fail "compose up failed"; }
+for s in "${services[@]}"; do
+  wait_healthy "$s" 240 || fail "$s not healthy"
+  step "$s healthy"
+done
+
+if [ "$machines_ok" = 1 ]; then
+  step "every machine is there: starting the delivery (deliver)"
+  dc up -d deliver >/dev/null 2>&1 || fail "deliver did not start"
+  ok=""
+  for _ in $(seq 1 $(( DELIVERY_TIMEOUT / 5 ))); do
+    if probe python -c "
+from services.common.session import BusOptions, open_session
+from services.supervisor.client import SupervisorClient
+with open_session(BusOptions(connect=['tcp/router:7447'])) as s:
+    c = SupervisorClient(s, 'paper'); es = c.log(since=0); c.close()
+print(' '.join(str(e.event) for e in es)); raise SystemExit(0 if any(e.event == 13 for e in es) else 3)
+" 2>/dev/null | tail -1 | sed 's/^/test-compose: events: /'; [ "${PIPESTATUS[0]}" = 0 ]; then ok=1; break; fi
+    sleep 5
+  done
+  [ -n "$ok" ] || fail "no delivery (event 13) within $DELIVERY_TIMEOUT s"
+  step "delivered: event 13 accepted"
+else
+  step "machines missing (need conveyor, first_task, second_task): no delivery; checking the supervisor by hand"
+  out=$(probe submit --cell paper --machine first_task --event 1 2>&1) || fail "submit failed: $out"
+  echo "$out" | grep -q '"accepted":true' || fail "event 1 not accepted: $out"
+  step "event 1 (first goal started) submitted from another container: accepted"
+fi
+
+# ---------------------------------------------------------------- crash and recovery
+before=$(probe state --cell paper) || fail "state query failed"
+seq_before=$(echo "$before" | python3 -c 'import json,sys; print(json.load(sys.stdin)["seq"])')
+cid=$(dc ps -q supervisor)
+restarts0=$(docker inspect -f '{{.RestartCount}}' "$cid")
+# the supervisor's python process, as the host sees it: SIGKILL it like a crash would
+pid=$(docker top "$cid" -eo pid,args | awk '/services.cli supervisor/ {print $1; exit}')
+[ -n "$pid" ] || fail "no supervisor process in its container"
+kill -9 "$pid"
+step "supervisor process $pid killed with SIGKILL (journal at seq $seq_before)"
+for _ in $(seq 1 60); do
+  [ "$(docker inspect -f '{{.RestartCount}}' "$cid")" -gt "$restarts0" ] && break; sleep 1
+done
+[ "$(docker inspect -f '{{.RestartCount}}' "$cid")" -gt "$restarts0" ] || fail "the supervisor container was not restarted"
+wait_healthy supervisor 120 || fail "supervisor not healthy after the restart"
+after=$(probe state --cell paper) || fail "state query after the restart failed"
+python3 - "$before" "$after" <<'EOF' || fail "state changed across the restart"
+import json, sys
+b, a = json.loads(sys.argv[1]), json.loads(sys.argv[2])
+keep = ("seq", "state", "machines", "seqs", "mode")
+diff = {k: (b[k], a[k]) for k in keep if b[k] != a[k]}
+assert not diff, diff
+print(f"test-compose: after the restart: same seq {a['seq']}, state {a['state']}, machines {a['machine_states']}")
+EOF
+vol="${PROJECT}_journal"
+docker run --rm -v "$vol:/var/lib/overseer" "$OVERSEER_IMAGE" supervisor verify --model paper \
+  --journal /var/lib/overseer/supervisor-paper.sqlite || fail "journal on volume $vol does not verify"
+step "journal on volume $vol verified after the crash"
+echo "test-compose: PASS in $(( $(date +%s) - T0 )) s (services: ${services[*]}; delivery: $([ "$machines_ok" = 1 ] && echo yes || echo 'not possible yet, machines missing'))"
