@@ -78,6 +78,16 @@ def test_geom_groups_separate_static_building_from_moving_parts():
         assert name in world.places
 
 
+def test_belt_follows_the_docking_height_constant():
+    """The belt is re-aligned if the controller's docking height moves (one constant ties them)."""
+    base = build_world(robot=False, box=False)
+    moved = build_world(robot=False, box=False, belt_top=base.belt_top + 0.02)
+    assert moved.belt_top == pytest.approx(base.belt_top + 0.02)
+    dz = moved.data.geom_xpos[moved.roller_geoms, 2] - base.data.geom_xpos[base.roller_geoms, 2]
+    assert np.allclose(dz, 0.02)
+    assert moved.places["box_spawn"].pos[2] == pytest.approx(base.places["box_spawn"].pos[2] + 0.02)
+
+
 def _height_map(model, res=0.05, half=5.0):
     """Static-surface height on a grid, by ray casts that see only geom group 0."""
     data = mujoco.MjData(model)
@@ -249,6 +259,24 @@ def test_box_rides_the_belt_onto_the_docked_tray_and_stays_when_standing(sim):
     st, box = sim.body.state(), sim.conveyor.state()
     assert st["box_on_tray"] and not st["fallen"]
     assert box["box_z"] > st["tray_z"] + 0.1 and not box["box_on_floor"]
+
+
+def test_box_handover_with_the_locomotion_controller():
+    """The same handover with the robot's own firmware holding the docking posture."""
+    pytest.importorskip("services.physics.locomotion")
+    s = Simulation(controller="locomotion")
+    s.place_robot("dock", mode="lie")
+    s.run(2.5)
+    assert s.body.state()["tray_z"] == pytest.approx(DOCK_TRAY_HEIGHT, abs=0.02)
+    s.conveyor.spawn_box()
+    s.conveyor.set_speed(0.25)
+    assert s.run(20.0, until=_steadily(lambda: s.body.box_on_tray() and s.conveyor.state()["box_speed"] < 0.01))
+    s.conveyor.set_speed(0.0)
+    s.body.set_command(mode="stand")
+    s.run(3.0)
+    st = s.body.state()
+    assert st["box_on_tray"] and not st["fallen"] and st["height"] > 0.34
+    assert not s.conveyor.state()["box_on_belt"]  # lifted clear of the last roller
 
 
 def test_box_stops_when_the_belt_stops(sim):
