@@ -37,11 +37,12 @@ def build(stairs: Staircase | None = None, box: bool = False, prefix: str = "",
           robot_xml=ROBOT_XML) -> mujoco.MjModel:
     parts = ['<mujoco model="locomotion_test">',
              '<option timestep="0.002" integrator="implicitfast"/>',
-             '<visual><global offwidth="640" offheight="480"/></visual>',
+             '<visual><global offwidth="640" offheight="480"/><map znear="0.02" zfar="40"/>'
+             '<quality shadowsize="4096"/></visual>',
              '<asset><texture name="grid" type="2d" builtin="checker" rgb1=".55 .6 .65" rgb2=".45 .5 .55" '
              'width="256" height="256"/><material name="grid" texture="grid" texrepeat="8 8"/></asset>',
              '<worldbody>',
-             '<light pos="0 0 4" dir="0 0 -1" directional="true"/>',
+             '<light pos="2 -2 5" dir="-0.3 0.3 -1" directional="true" castshadow="false"/>',
              '<geom name="floor" type="plane" size="20 20 0.1" material="grid" friction="1 0.02 0.001"/>']
     if stairs is not None:
         for k in range(stairs.steps):
@@ -49,7 +50,8 @@ def build(stairs: Staircase | None = None, box: bool = False, prefix: str = "",
             x0 = stairs.start_x + stairs.tread * k
             length = stairs.tread if k < stairs.steps - 1 else stairs.landing
             parts.append(f'<geom name="step{k}" type="box" size="{length / 2} {stairs.width / 2} {top / 2}" '
-                         f'pos="{x0 + length / 2} 0 {top / 2}" rgba=".7 .65 .55 1" friction="1 0.02 0.001"/>')
+                         f'pos="{x0 + length / 2} 0 {top / 2}" rgba="{".72 .62 .48 1" if k % 2 else ".62 .52 .40 1"}" '
+                         'friction="1 0.02 0.001"/>')
     if box:
         parts.append('<body name="box" pos="0 0 0.62"><freejoint name="box"/>'
                      '<geom name="box" type="box" size="0.15 0.15 0.15" mass="1" rgba=".2 .5 .8 1" '
