@@ -301,3 +301,21 @@ def test_walks_down_the_stairs_with_the_box():
     print(f"down the stairs: x={s['x']:.2f} z={s['z']:.3f} in {data.time:.1f} s, box kept {box_ok}")
     assert not s["fallen"] and box_ok and box_on_tray(model, data, ctl)
     assert s["x"] < STAIRS.start_x - 0.5 and abs(s["z"] - STAND_HEIGHT) < 0.03
+
+
+def test_the_controller_writes_only_the_servo_targets():
+    """No hidden help: a control tick leaves the state, applied forces and mocap alone."""
+    model, data, ctl = make(box=True)
+    run(model, data, ctl, 1.0, BodyCommand(vx=0.3, mode="walk"))
+    fields = ("qpos", "qvel", "act", "qfrc_applied", "xfrc_applied", "mocap_pos", "mocap_quat", "eq_active")
+    changed = 0
+    for _ in range(50):
+        before = {f: getattr(data, f).copy() for f in fields}
+        ctrl = data.ctrl.copy()
+        ctl.step()
+        for f in fields:
+            np.testing.assert_array_equal(getattr(data, f), before[f], err_msg=f)
+        changed += not np.array_equal(ctrl, data.ctrl)
+        mujoco.mj_step(model, data)
+    assert changed >= 15  # it does command the servos (200 Hz ticks at a 500 Hz step)
+    assert model.neq == 0 and model.nmocap == 0  # no welds, no mocap bodies in the robot's world
