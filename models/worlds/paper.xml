@@ -15,8 +15,9 @@
     3  boxes (added by world.py)
     4  visual-only markers (contype 0; 1 mm thin discs on the floor at the goals)
 
-  COLLISION BITS: static geoms contype 1 / conaffinity 1; rollers contype 2 / conaffinity 0
-  (they touch only boxes, whose conaffinity is 3); robot contype 1 / conaffinity 0.
+  COLLISION BITS: static geoms contype 1 / conaffinity 1; rollers contype 2 / conaffinity 1
+  (they touch boxes, whose conaffinity is 3, and the robot; they clear the frame by 1 cm, so
+  they never touch it); robot contype 1 / conaffinity 0.
 
   KEY NUMBERS
     first floor ........ 10 x 10 m, walls 1.2 m high, 0.1 m thick
@@ -70,7 +71,7 @@
       <default class="frame"><geom material="frame"/></default>
     </default>
     <default class="roller">
-      <geom type="capsule" group="1" contype="2" conaffinity="0" size="0.03 0.180" material="roller" friction="1.0 0.02 0.001" condim="3" mass="0.4"/>
+      <geom type="capsule" group="1" contype="2" conaffinity="1" size="0.03 0.170" material="roller" friction="1.0 0.02 0.001" condim="3" mass="0.4"/>
       <joint type="hinge" axis="0 1 0" damping="0.002" armature="0.002"/>
       <velocity kv="2" forcerange="-4 4" ctrlrange="-30 30"/>
     </default>
