@@ -149,13 +149,13 @@
 
     <!-- the cell's places -->
     <site name="robot_start" pos="-3 -1.5 0" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
-    <site name="first_goal" pos="0.64 -3.6 0" euler="0 0 -1.571" size="0.05" rgba="1 0.2 0.2 0.6"/>
-    <site name="dock" pos="0.64 -4.5 0" euler="0 0 -1.571" size="0.05" rgba="1 0.2 0.2 0.6"/>
+    <site name="first_goal" pos="0.64 -3.6 0" euler="0 0 -1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
+    <site name="dock" pos="0.64 -4.5 0" euler="0 0 -1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <site name="second_goal" pos="-2 3.5 0.66" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <site name="box_spawn" pos="-1.31 -4.5 0.446" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <site name="belt_end" pos="0.4 -4.5 0.295" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
-    <site name="stairs_foot" pos="1.8 -0.2 0" euler="0 0 1.571" size="0.05" rgba="1 0.2 0.2 0.6"/>
-    <site name="stairs_head" pos="1.8 2.6 0.66" euler="0 0 1.571" size="0.05" rgba="1 0.2 0.2 0.6"/>
+    <site name="stairs_foot" pos="1.8 -0.2 0" euler="0 0 1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
+    <site name="stairs_head" pos="1.8 2.6 0.66" euler="0 0 1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <geom name="marker_start" class="marker" pos="-3 -1.5 0.0005" rgba="0.25 0.5 0.9 0.55"/>
     <geom name="marker_first_goal" class="marker" pos="0.64 -3.6 0.0005" rgba="0.95 0.65 0.1 0.55"/>
     <geom name="marker_second_goal" class="marker" pos="-2 3.5 0.6605" rgba="0.2 0.75 0.3 0.6"/>
