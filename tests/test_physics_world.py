@@ -355,3 +355,16 @@ def test_snapshot_is_a_png_of_the_scene(sim):
     assert len(np.unique(rows[::8, ::24])) > 50
     with pytest.raises(ValueError, match="unknown camera"):
         sim.snapshot("nope", 64, 64)
+
+
+def test_a_crashing_controller_falls_back_to_joint_pd_and_the_world_goes_on():
+    s = Simulation(controller="pd")
+
+    class Broken:
+        def step(self):
+            raise RuntimeError("firmware bug")
+
+    s.body.ctl, s.body.controller = Broken(), "locomotion"
+    s.run(2.0)
+    st = s.body.state()
+    assert st["controller"] == "pd" and not st["fallen"] and st["height"] > 0.3

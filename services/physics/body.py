@@ -187,7 +187,21 @@ class RobotBody:
         self.command = cmd
 
     def step(self) -> None:
-        self.ctl.step()
+        try:
+            self.ctl.step()
+        except Exception:
+            if self.controller == "pd":
+                raise
+            # a firmware crash must not stop the world: hold the pose with joint PD instead
+            log.exception("locomotion controller failed; holding the robot with the joint PD controller")
+            w = self.world
+            self.ctl, self._cmd_type, self.controller = (JointPoseController(w.model, w.data, prefix=w.prefix),
+                                                         Command, "pd")
+            x, y, z = (float(v) for v in w.data.xpos[w.trunk])
+            self.ctl.ground = w.surface_below(x, y, z)[0]
+            self.ctl.height = z - self.ctl.ground
+            self.ctl.set_command(Command(mode="lie" if self.command.mode == "lie" else "stand"))
+            self.ctl.step()
 
     def reset(self, x: float | None = None, y: float | None = None, yaw: float | None = None) -> None:
         """Stand the robot up (where it is, or at x, y, yaw) with zero velocity: an operator's pick-up."""
