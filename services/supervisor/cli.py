@@ -114,6 +114,8 @@ def _run(args, model, journal_path: str) -> int:
             while not stop.is_set() and not service.stopped.is_set():
                 stop.wait(0.2)
             service.stop()
+            print(f"overseer supervisor: stopped after {service.decisions} submissions; "
+                  f"{journal.stats()}", flush=True)
             if service.fatal is not None:
                 print(f"overseer supervisor: stopped: journal commit failed: {service.fatal}", file=sys.stderr)
                 return 4

@@ -169,7 +169,14 @@ class Engine:
         self.mode = "running"
         self.halt_reason = ""
         self.memory: dict[str, MachineMemory] = {m: MachineMemory() for m in model.machine_ids}
-        self.last_event: LastEvent | None = None
+        self._last: tuple | None = None  # (supervisor_seq, kind, machine, event, name) of the last record
+
+    @property
+    def last_event(self) -> LastEvent | None:
+        if self._last is None:
+            return None
+        seq, kind, machine, event, name = self._last
+        return LastEvent(supervisor_seq=seq, kind=kind, machine=machine, event=event, name=name)
 
     # ------------------------------------------------------------------ decisions
     def deny(self, code: str, reason: str) -> Outcome:
@@ -247,8 +254,7 @@ class Engine:
         rec = Record(supervisor_seq=self.supervisor_seq + 1, kind="event", machine=machine, seq=seq,
                      event=event, state=sup_next, mode=self.mode, at=self.clock(),
                      submission_kind=kind, data=data)
-        self.apply(rec)
-        return Outcome(rec.decision(), rec)
+        return Outcome(self.apply(rec), rec)
 
     def _halt(self, machine, seq, event, kind, why, data) -> Outcome:
         rec = Record(supervisor_seq=self.supervisor_seq + 1, kind="halt", machine=machine, seq=seq,
@@ -256,12 +262,13 @@ class Engine:
                      reason=f"{why}; supervisor halted, every controllable event disabled until "
                             "an operator runs `overseer supervisor reset`",
                      code="halted", submission_kind=kind, data=data)
-        self.apply(rec)
-        return Outcome(rec.decision(), rec)
+        return Outcome(self.apply(rec), rec)
 
     # ------------------------------------------------------------------ replay
-    def apply(self, rec: Record) -> None:
-        """Apply one record (fresh, or replayed from the journal), checking it fits the model."""
+    def apply(self, rec: Record) -> Decision:
+        """Apply one record (fresh, or replayed from the journal), checking it fits the model.
+
+        Returns the record's decision (what a retransmission of its seq gets back)."""
         m = self.model
         if rec.supervisor_seq != self.supervisor_seq + 1:
             raise ModelMismatch(f"journal entry {rec.supervisor_seq} follows entry {self.supervisor_seq}")
@@ -288,11 +295,12 @@ class Engine:
         else:
             raise ModelMismatch(f"journal entry {rec.supervisor_seq}: unknown kind {rec.kind!r}")
         self.supervisor_seq = rec.supervisor_seq
+        decision = rec.decision()
         if rec.kind != "reset":
-            self.memory[rec.machine] = MachineMemory(rec.seq, rec.event, rec.submission_kind, rec.decision())
+            self.memory[rec.machine] = MachineMemory(rec.seq, rec.event, rec.submission_kind, decision)
         name = m.event_name(rec.event) if rec.kind == "event" else rec.kind
-        self.last_event = LastEvent(supervisor_seq=rec.supervisor_seq, kind=rec.kind, machine=rec.machine,
-                                    event=rec.event, name=name)
+        self._last = (rec.supervisor_seq, rec.kind, rec.machine, rec.event, name)
+        return decision
 
     # ------------------------------------------------------------------ snapshots
     def snapshot(self) -> dict[str, Any]:
@@ -315,7 +323,8 @@ class Engine:
         self.halt_reason = snap["halt_reason"]
         self.memory = {k: MachineMemory(s, e, kd, Decision.model_validate(d) if d else None)
                        for k, (s, e, kd, d) in snap["memory"].items()}
-        self.last_event = LastEvent.model_validate(snap["last_event"]) if snap["last_event"] else None
+        le = snap["last_event"]
+        self._last = (le["supervisor_seq"], le["kind"], le["machine"], le["event"], le["name"]) if le else None
 
     # ------------------------------------------------------------------ views
     def enabled(self) -> dict[str, list[int]]:

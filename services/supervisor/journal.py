@@ -29,6 +29,7 @@ import shutil
 import sqlite3
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -120,6 +121,8 @@ class Journal:
         self._last_snapshot = 0
         self._checkpointer: threading.Thread | None = None
         self._stop = threading.Event()
+        self.commit_seconds = array("d")
+        self.entries_written = 0
 
     # ------------------------------------------------------------------ opening
     def _connect(self) -> sqlite3.Connection:
@@ -261,6 +264,7 @@ class Journal:
         if rows[0][0] != self.last_seq + 1:
             raise JournalError(f"batch starts at entry {rows[0][0]} but the journal ends at {self.last_seq}")
         db = self._db
+        t0 = time.perf_counter()
         db.execute("BEGIN IMMEDIATE")
         try:
             db.executemany("INSERT INTO journal VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
@@ -273,9 +277,23 @@ class Journal:
         except BaseException:
             db.execute("ROLLBACK")
             raise
+        if len(self.commit_seconds) < 1_000_000:
+            self.commit_seconds.append(time.perf_counter() - t0)
+        self.entries_written += len(rows)
         self.last_seq, self._chain = rows[-1][0], prev
         if snapshot is not None:
             self._last_snapshot = self.last_seq
+
+    def stats(self) -> str:
+        """One line on the commits of this run (group-commit batch size, commit time incl. fsync)."""
+        t = sorted(self.commit_seconds)
+        if not t:
+            return "journal: no commits"
+        def q(p):
+            return t[min(len(t) - 1, round(p / 100 * (len(t) - 1)))] * 1e3
+        return (f"journal: {len(t)} commits of {self.entries_written} entries (mean batch "
+                f"{self.entries_written / len(t):.1f}); commit incl. fsync p50 {q(50):.3f} ms, "
+                f"p99 {q(99):.3f} ms, max {t[-1] * 1e3:.3f} ms")
 
     def snapshot_due(self, upcoming_last: int) -> bool:
         return upcoming_last - self._last_snapshot >= self.snapshot_every

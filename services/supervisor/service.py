@@ -2,15 +2,18 @@
 
 Threads and why:
 
-- Zenoh callback threads do only what needs no state: rate limit, size and schema checks,
-  the machine id from the LAST key segment.  Bad input is answered there (with the last
-  committed state) and never reaches the engine.
-- One decision thread owns the engine and the journal writer.  It takes every submission
-  that is waiting, decides them in arrival order, commits them in ONE transaction (group
-  commit, one fsync), and only then sends the replies, the log publications and the new
-  state.  So nothing the outside sees ever runs ahead of the disk, and under load many
-  decisions share one fsync.  If a commit fails the service stops without replying: the
-  machines see no grant (fail-safe) and a restart recovers the committed state.
+- Submissions arrive in a Zenoh FIFO channel (no Python callback per query: the GIL is
+  not taken on Zenoh's threads).  One decision thread owns the engine and the journal
+  writer: it takes every submission that is waiting (up to `max_batch`), checks each
+  (rate limit, machine id = the LAST key segment, size, schema), decides them in arrival
+  order, commits the accepted ones in ONE transaction (group commit, one fsync), and only
+  then sends the replies, the log publications and the new state.  Nothing the outside
+  sees ever runs ahead of the disk, and under load many decisions share one fsync.
+- Bad input is refused with a precise reason and never reaches the engine's state.
+- Operator resets come through a callback that takes the same lock, so they are
+  serialized with the decision batches.
+- If a commit fails the service stops without replying: the machines see no grant
+  (fail-safe) and a restart recovers the committed state.
 """
 
 from __future__ import annotations
@@ -19,15 +22,15 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
+import msgpack
 import zenoh
 
 from services.common import keys
 from services.common.protocol.supervisor import (AdminReply, AdminRequest, Decision, EventSubmission,
                                                  LogEntry, LogPage)
-from services.common.wire import MAX_PAYLOAD, WireError, to_bytes
+from services.common.wire import MAX_PAYLOAD, PROTOCOL_VERSION, WireError, to_bytes
 from services.supervisor.engine import CompiledModel, Engine, RateLimiter, Record
 from services.supervisor.journal import Journal, Recovery
 
@@ -62,15 +65,6 @@ class _Throttled:
         self.logger.warning("%s", msg)
 
 
-@dataclass
-class _Work:
-    kind: str  # "event" | "admin"
-    query: Any
-    machine: str = ""
-    submission: EventSubmission | None = None
-    admin: AdminRequest | None = None
-
-
 def recover(engine: Engine, journal: Journal, repair: bool = False) -> Recovery:
     """Open the journal and bring the engine to its last committed state."""
     rec = journal.open(repair=repair)
@@ -86,19 +80,21 @@ class SupervisorService:
 
     def __init__(self, session: zenoh.Session, cell: str, model: CompiledModel, journal: Journal, *,
                  rate_limit: float = 200.0, burst: int = 100, max_batch: int = 1024,
-                 repair: bool = False) -> None:
+                 channel_capacity: int = 8192, repair: bool = False) -> None:
         self.session = session
         self.cell = keys.segment(cell, "cell")
         self.model = model
         self.journal = journal
         self.engine = Engine(model)
         self.limiter = RateLimiter(rate_limit, burst)
-        self._limiter_lock = threading.Lock()
         self.max_batch = max_batch
+        self.channel_capacity = channel_capacity
         self.repair = repair
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._lock = threading.Lock()  # engine + journal writer: decision batches and resets
         self._thread: threading.Thread | None = None
         self._decls: list[Any] = []
+        self._events = None
+        self._stopping = False
         self._committed = (0, model.sup_initial)
         self._state_bytes = b""
         self.fatal: BaseException | None = None
@@ -120,9 +116,12 @@ class SupervisorService:
         self._pub_state = s.declare_publisher(self.key_state)
         self._pub_log = s.declare_publisher(self.key_log)
         self._decls += [self._pub_state, self._pub_log]
+        self._events = s.declare_queryable(keys.supervisor_event(self.cell),
+                                           zenoh.handlers.FifoChannel(self.channel_capacity))
+        self._wakeup = s.declare_querier(self.key_event_prefix + "_wakeup", timeout=1.0,
+                                         allowed_destination=zenoh.Locality.SESSION_LOCAL)
         self._thread = threading.Thread(target=self._loop, name="supervisor-decisions", daemon=True)
         self._thread.start()
-        self._decls.append(s.declare_queryable(keys.supervisor_event(self.cell), self._on_event))
         self._decls.append(s.declare_queryable(self.key_state, self._on_state))
         self._decls.append(s.declare_queryable(self.key_log, self._on_log))
         self._decls.append(s.declare_queryable(self.key_admin, self._on_admin))
@@ -139,16 +138,27 @@ class SupervisorService:
                 pass
         self._decls.clear()
         if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join(timeout=10)
+            self._stopping = True
+            deadline = time.monotonic() + 10
+            while self._thread.is_alive() and time.monotonic() < deadline:
+                try:  # wake the decision thread, blocked on the channel
+                    self._wakeup.get(lambda _reply: None)
+                except Exception:
+                    break
+                self._thread.join(timeout=0.2)
             self._thread = None
+            try:
+                self._wakeup.undeclare()
+            except Exception:
+                pass
         self.journal.close()
         self.stopped.set()
 
-    # ------------------------------------------------------------------ callbacks
-    def _reply(self, query, payload: bytes) -> None:
+    # ------------------------------------------------------------------ small helpers
+    @staticmethod
+    def _send(query, key, payload: bytes, express: bool = True) -> None:
         try:
-            query.reply(query.key_expr, payload, express=True)
+            query.reply(key, payload, express=express)
         except Exception as exc:  # the querier may be gone; that is its problem, not ours
             log.debug("reply failed: %s", exc)
         finally:
@@ -157,41 +167,18 @@ class SupervisorService:
             except Exception:
                 pass
 
-    def _refuse(self, query, who: str, code: str, reason: str) -> None:
+    def _refusal(self, who: str, code: str, reason: str, key: str) -> bytes:
         seq, state = self._committed
-        self._rejections.warning(f"{who}/{code}", f"refused submission on {query.key_expr}: {reason}")
-        self._reply(query, Decision(accepted=False, code=code, reason=reason,
-                                    supervisor_seq=seq, state=state).encode())
+        self._rejections.warning(f"{who}/{code}", f"refused submission on {key}: {reason}")
+        return Decision(accepted=False, code=code, reason=reason, supervisor_seq=seq, state=state).encode()
 
-    def _on_event(self, query) -> None:
-        try:
-            key = str(query.key_expr)
-            machine = keys.last_segment(key)
-            known = machine in self.engine.memory and key == self.key_event_prefix + machine
-            bucket = machine if known else "(unknown machine)"
-            with self._limiter_lock:
-                allowed = self.limiter.allow(bucket, time.monotonic())
-            if not allowed:
-                self._refuse(query, bucket, "rate_limited",
-                             f"rate limited: {bucket} exceeded {self.limiter.describe()}; submission dropped")
-                return
-            if not known:
-                self._refuse(query, bucket, "unknown_machine",
-                             f"unknown machine {machine!r} in key {key!r} (machines of cell {self.cell!r}: "
-                             f"{', '.join(self.model.machine_ids)}); submit on "
-                             f"{self.key_event_prefix}<machine>")
-                return
-            try:
-                payload = query.payload
-                sub = EventSubmission.decode(b"" if payload is None else to_bytes(payload))
-            except WireError as exc:
-                self._refuse(query, machine, "bad_payload", str(exc))
-                return
-            self._queue.put(_Work("event", query, machine, submission=sub))
-        except Exception as exc:  # never let a callback die on input
-            log.exception("event query failed")
-            self._reply_safe_err(query, f"internal error: {exc}")
+    def _reply_admin_err(self, query, reason: str) -> None:
+        seq, state = self._committed
+        log.warning("refused admin request: %s", reason)
+        self._send(query, query.key_expr, AdminReply(accepted=False, reason=reason, supervisor_seq=seq,
+                                                     state=state, mode=self.engine.mode).encode())
 
+    # ------------------------------------------------------------------ queries
     def _on_admin(self, query) -> None:
         try:
             if str(query.key_expr) != self.key_admin:
@@ -204,34 +191,35 @@ class SupervisorService:
             except WireError as exc:
                 self._reply_admin_err(query, str(exc))
                 return
-            self._queue.put(_Work("admin", query, admin=req))
+            with self._lock:
+                if self.fatal is not None or self._stopping:
+                    query.drop()
+                    return
+                rec = self.engine.reset(req.operator, req.reason)
+                try:
+                    self.journal.append([rec], self._snapshot_if_due(rec.supervisor_seq))
+                except BaseException as exc:
+                    self._fail(exc)
+                    query.drop()
+                    return
+                self.commits += 1
+                self._publish_view()
+                log.warning("operator reset: %s", rec.reason)
+                self._send(query, query.key_expr,
+                           AdminReply(accepted=True, reason=rec.reason, supervisor_seq=rec.supervisor_seq,
+                                      state=rec.state, mode=rec.mode).encode())
+                self._pub_log.put(self._log_bytes(rec))
+                self._pub_state.put(self._state_bytes)
         except Exception as exc:
             log.exception("admin query failed")
-            self._reply_safe_err(query, f"internal error: {exc}")
-
-    def _reply_admin_err(self, query, reason: str) -> None:
-        seq, state = self._committed
-        log.warning("refused admin request: %s", reason)
-        self._reply(query, AdminReply(accepted=False, reason=reason, supervisor_seq=seq, state=state,
-                                      mode=self.engine.mode).encode())
-
-    def _reply_safe_err(self, query, reason: str) -> None:
-        try:
-            query.reply_err(reason.encode())
-            query.drop()
-        except Exception:
-            pass
-
-    def _on_state(self, query) -> None:
-        try:
-            query.reply(self.key_state, self._state_bytes, express=True)
-        except Exception as exc:
-            log.debug("state reply failed: %s", exc)
-        finally:
             try:
+                query.reply_err(f"internal error: {exc}".encode())
                 query.drop()
             except Exception:
                 pass
+
+    def _on_state(self, query) -> None:
+        self._send(query, self.key_state, self._state_bytes)
 
     def _on_log(self, query) -> None:
         try:
@@ -271,79 +259,128 @@ class SupervisorService:
 
     # ------------------------------------------------------------------ decisions
     def _log_entry(self, r: Record) -> LogEntry:
-        name = self.model.event_name(r.event) if r.kind == "event" else (
-            f"halted: {r.reason}" if r.kind == "halt" else r.reason or "reset")
-        return LogEntry(supervisor_seq=r.supervisor_seq, kind=r.kind, machine=r.machine, seq=r.seq,
-                        event=r.event, name=name, state=r.state, mode=r.mode, at=r.at, data=r.data)
+        return LogEntry.model_validate(log_entry_dict(self.model, r))
+
+    def _log_bytes(self, r: Record) -> bytes:
+        return msgpack.packb(log_entry_dict(self.model, r), use_bin_type=True)
+
+    def _snapshot_if_due(self, last: int):
+        return self.engine.snapshot() if self.journal.snapshot_due(last) else None
+
+    def _fail(self, exc: BaseException) -> None:
+        self.fatal = exc
+        log.critical("journal commit failed, supervisor stops without replying: %s", exc)
+        self.stopped.set()
 
     def _loop(self) -> None:
-        q = self._queue
-        while True:
-            item = q.get()
-            if item is None:
-                return
-            batch = [item]
-            stop = False
-            while len(batch) < self.max_batch:
+        chan = self._events
+        try:
+            while True:
                 try:
-                    nxt = q.get_nowait()
-                except queue.Empty:
-                    break
-                if nxt is None:
-                    stop = True
-                    break
-                batch.append(nxt)
-            try:
-                self._process(batch)
-            except BaseException as exc:  # a failed commit: stop, reply nothing (fail-safe)
-                self.fatal = exc
-                log.critical("journal commit failed, supervisor stops without replying: %s", exc)
-                for w in batch:
+                    first = chan.recv()
+                except zenoh.ZError:
+                    return  # channel closed
+                batch = [first]
+                while len(batch) < self.max_batch:
+                    nxt = chan.try_recv()
+                    if nxt is None:
+                        break
+                    batch.append(nxt)
+                with self._lock:
+                    if self._stopping or self.fatal is not None:
+                        for q in batch:
+                            q.drop()
+                        return
                     try:
-                        w.query.drop()
-                    except Exception:
-                        pass
-                self.stopped.set()
-                return
-            if stop:
-                return
+                        self._process(batch)
+                    except BaseException as exc:  # a failed commit: stop, reply nothing (fail-safe)
+                        self._fail(exc)
+                        for q in batch:
+                            try:
+                                q.drop()
+                            except Exception:
+                                pass
+                        return
+        finally:
+            try:
+                chan.undeclare()
+            except Exception:
+                pass
 
-    def _process(self, batch: list[_Work]) -> None:
+    def _check(self, query, now: float):
+        """(key, machine, submission) of a well-formed submission, or (key, None, refusal bytes)."""
+        key = str(query.key_expr)
+        prefix = self.key_event_prefix
+        machine = key[len(prefix):] if key.startswith(prefix) else ""
+        known = machine in self.engine.memory
+        bucket = machine if known else "(unknown machine)"
+        if not self.limiter.allow(bucket, now):
+            return key, None, self._refusal(bucket, "rate_limited", f"rate limited: {bucket} exceeded "
+                                            f"{self.limiter.describe()}; submission dropped", key)
+        if not known:
+            return key, None, self._refusal(
+                bucket, "unknown_machine",
+                f"unknown machine {keys.last_segment(key)!r} in key {key!r} (machines of cell "
+                f"{self.cell!r}: {', '.join(self.model.machine_ids)}); submit on {prefix}<machine>", key)
+        try:
+            payload = query.payload
+            return key, machine, EventSubmission.decode(b"" if payload is None else payload.to_bytes())
+        except WireError as exc:
+            return key, None, self._refusal(machine, "bad_payload", str(exc), key)
+
+    def _process(self, batch: list) -> None:
         eng = self.engine
-        replies: list[tuple[Any, bytes]] = []
+        replies: list[tuple[Any, str, bytes]] = []
         records: list[Record] = []
-        for w in batch:
-            if w.kind == "event":
-                s = w.submission
-                out = eng.decide(w.machine, s.seq, s.event, s.kind, s.data)
-                if out.record is not None:
-                    records.append(out.record)
-                if not out.decision.accepted:
-                    self._rejections.warning(f"{w.machine}/{out.decision.code}",
-                                             f"{w.machine} seq {s.seq} {s.kind} {s.event}: "
-                                             f"{out.decision.code}: {out.decision.reason}")
-                replies.append((w.query, out.decision.encode()))
-            else:
-                req = w.admin
-                rec = eng.reset(req.operator, req.reason)
-                records.append(rec)
-                log.warning("operator reset: %s", rec.reason)
-                replies.append((w.query, AdminReply(accepted=True, reason=rec.reason,
-                                                    supervisor_seq=rec.supervisor_seq, state=rec.state,
-                                                    mode=rec.mode).encode()))
+        now = time.monotonic()
+        for q in batch:
+            if self._stopping:
+                q.drop()
+                continue
+            key, machine, sub = self._check(q, now)
+            if machine is None:
+                replies.append((q, key, sub))
+                continue
+            out = eng.decide(machine, sub.seq, sub.event, sub.kind, sub.data)
+            if out.record is not None:
+                records.append(out.record)
+            d = out.decision
+            if not d.accepted:
+                self._rejections.warning(f"{machine}/{d.code}",
+                                         f"{machine} seq {sub.seq} {sub.kind} {sub.event}: {d.code}: {d.reason}")
+            replies.append((q, key, d.encode()))
         if records:
-            snap = eng.snapshot() if self.journal.snapshot_due(records[-1].supervisor_seq) else None
-            self.journal.append(records, snap)  # durable from here on
+            self.journal.append(records, self._snapshot_if_due(records[-1].supervisor_seq))  # durable now
             self.commits += 1
             self._publish_view()
         self.decisions += len(batch)
-        for query, payload in replies:
-            self._reply(query, payload)
+        send = self._send
+        express = len(replies) == 1  # alone: out at once; a batch: let Zenoh pack the replies
+        for q, key, payload in replies:
+            send(q, key, payload, express)
         if records:
+            put = self._pub_log.put
             for r in records:
-                self._pub_log.put(self._log_entry(r).encode())
+                put(self._log_bytes(r))
             self._pub_state.put(self._state_bytes)
 
     def _publish_view(self) -> None:
         self._state_bytes = self.engine.view().encode()
         self._committed = (self.engine.supervisor_seq, self.engine.state)
+
+
+def log_entry_dict(model: CompiledModel, r: Record) -> dict[str, Any]:
+    """The LogEntry of a journal record as the plain dict its msgpack encoding carries.
+
+    Built directly (not through pydantic) because it runs once per accepted event;
+    tests check it equals ``LogEntry(...).model_dump(mode="json")``.
+    """
+    if r.kind == "event":
+        name = model.event_name(r.event)
+    elif r.kind == "halt":
+        name = f"halted: {r.reason}"
+    else:
+        name = r.reason or "reset"
+    return {"v": PROTOCOL_VERSION, "supervisor_seq": r.supervisor_seq, "kind": r.kind, "machine": r.machine,
+            "seq": r.seq, "event": r.event, "name": name, "state": r.state, "mode": r.mode, "at": r.at,
+            "data": r.data}

@@ -153,3 +153,38 @@ class AdminReply(Message):
 
 
 MESSAGES = [EventSubmission, Decision, SupervisorState, LogEntry, LogPage, AdminRequest, AdminReply]
+
+PROTOCOL_NOTES = """
+**Exchanges.**
+
+| key | who serves | who uses | payloads |
+|---|---|---|---|
+| `overseer/{cell}/supervisor/event/{machine}` | supervisor (queryable `event/*`) | machine `{machine}` (query) | `EventSubmission` -> `Decision` |
+| `overseer/{cell}/supervisor/state` | supervisor (queryable, and a publication after every commit that changed it) | anyone (query, subscribe) | `SupervisorState` |
+| `overseer/{cell}/supervisor/log` | supervisor (publication per journal entry) | anyone (subscribe) | `LogEntry` |
+| `overseer/{cell}/supervisor/log?since=N;limit=M` | supervisor (queryable) | anyone (query) | -> `LogPage` (entries with supervisor_seq > N; default limit 200, max 1000; error reply on bad parameters) |
+| `overseer/{cell}/supervisor/admin` | supervisor (queryable) | operator (`overseer supervisor reset`) | `AdminRequest` -> `AdminReply` |
+| `overseer/{cell}/alive/supervisor` | supervisor (liveliness token) | anyone (liveliness get/subscribe) | - |
+
+**Rules of a decision.**
+
+- The machine is the LAST key segment; a wildcard or unknown segment is `unknown_machine`.
+- A controllable `request` is granted only if the event is the machine's, possible in its
+  local state, and enabled by the supervisor S = SUPCON(G, E) in its current state.
+- An uncontrollable `report` is accepted whenever the plant allows it; if the plant model
+  does not, the supervisor enters mode `halted` (no controllable event is granted; the
+  reply is `accepted: false, code: halted` with the reason) until `overseer supervisor
+  reset` returns the cell to its initial state.
+- The reply is sent only after the decision is committed to the journal (fsync).  With
+  no reply (timeout), a machine must not act; it may resend the same seq.
+- `seq`: per machine, strictly increasing.  A resent seq that was recorded returns the
+  original Decision and applies nothing; a lower seq is `replay`; a recorded seq reused
+  for another event is `seq_reused`.  Denials are not recorded, so a denied seq may be
+  asked again.  `SupervisorState.seqs` tells a restarted machine where to continue.
+- Each machine has a rate limit (token bucket, default 200/s, bursts of 100).
+- `state` publications coalesce: one per group commit (the intermediate states of one
+  commit are in the log).
+
+**Decision codes** (`Decision.code`):
+
+""" + "\n".join(["| code | meaning |", "|---|---|"] + [f"| `{k}` | {v} |" for k, v in DECISION_CODES.items()])

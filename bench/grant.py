@@ -1,0 +1,347 @@
+"""`overseer bench grant [--n N]`: how fast the supervisor decides, durably, over Zenoh.
+
+One run, all on one loopback router started here, every party its own process:
+
+1. raw Zenoh query RTT: a queryable that answers at once (no decoding, no disk), queried
+   the same way the machines query the supervisor -- the reference;
+2. request -> decision latency: N grants of the paper's supervisor, one at a time (the
+   nominal delivery over and over), each journaled with fsync before the reply;
+   measured in interleaved blocks with (1) so that both see the same machine load;
+3. sustained decisions/s: K machine processes of the benchmark cell
+   (models/bench_line.toml: independent stations the supervisor always grants in turn)
+   submit concurrently, each keeping a window of requests in flight, for S seconds;
+   afterwards the journal is read back to check every acknowledged decision is in it.
+
+Targets (issue 4): p99 <= 2 ms; p50 <= 1.5 x raw RTT; >= 5,000 decisions/s durable.
+Latencies are printed in ms; the samples go to --out as JSON if given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sqlite3
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+ECHO_KEY = "overseer/bench/echo"
+NOMINAL = [1, 3, 5, 19, 7, 21, 9, 11, 13]
+OWNER = {1: "first_task", 3: "first_task", 5: "first_task", 19: "conveyor", 7: "conveyor",
+         21: "second_task", 9: "second_task", 11: "second_task", 13: "second_task"}
+STATIONS = {"station1": (101, 103), "station2": (105, 107), "station3": (109, 111), "station4": (113, 115)}
+
+
+def pct(xs: list[float], p: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, max(0, round(p / 100 * (len(s) - 1))))]
+
+
+# ----------------------------------------------------------------------------- roles
+def echo_server(endpoint: str, seconds: float) -> int:
+    """The references: a queryable that answers at once (RTT), and a do-nothing "supervisor"
+    on cell `echo` that grants everything the way the real one replies (same FIFO channel
+    and batch loop, no decoding, no deciding, no disk) -- the ceiling of the bus and the
+    load generators on this machine."""
+    import zenoh
+
+    from services.common import keys
+    from services.common.protocol.supervisor import Decision
+    from services.common.session import BusOptions, open_session
+    payload = b"\x86" + b"\x00" * 60
+    granted = Decision(accepted=True, code="accepted", supervisor_seq=1, state=1).encode()
+    stop = threading.Event()
+    with open_session(BusOptions(connect=[endpoint])) as s:
+        def on_query(q):
+            q.reply(q.key_expr, payload, express=True)
+            q.drop()
+        qbl = s.declare_queryable(ECHO_KEY, on_query)
+        chan = s.declare_queryable(keys.supervisor_event("echo"), zenoh.handlers.FifoChannel(8192))
+
+        def loop():
+            while True:
+                try:
+                    batch = [chan.recv()]
+                except zenoh.ZError:
+                    return
+                while len(batch) < 1024:
+                    nxt = chan.try_recv()
+                    if nxt is None:
+                        break
+                    batch.append(nxt)
+                for q in batch:
+                    q.reply(q.key_expr, granted, express=len(batch) == 1)
+                    q.drop()
+
+        threading.Thread(target=loop, daemon=True).start()
+        print("echo ready", flush=True)
+        stop.wait(seconds)
+        qbl.undeclare()
+    return 0
+
+
+def machine_load(endpoint: str, cell: str, machine: str, seconds: float, window: int, start_at: float) -> int:
+    """A station submitting start/finish requests with `window` in flight; prints a JSON result."""
+    from services.common import keys
+    from services.common.protocol.supervisor import Decision, EventSubmission
+    from services.common.session import BusOptions, open_session
+    start_ev, finish_ev = STATIONS[machine]
+    counts = {"accepted": 0, "denied": 0, "errors": 0}
+    reasons: list[str] = []
+    lat: list[float] = []
+    with open_session(BusOptions(connect=[endpoint])) as s:
+        querier = s.declare_querier(keys.supervisor_event(cell, machine), timeout=10, express=True)
+        time.sleep(max(0.0, start_at - time.time()))
+        inflight: deque = deque()
+
+        def collect():
+            handler, sent = inflight.popleft()
+            reply = handler.recv()
+            if reply.ok is None:
+                counts["errors"] += 1
+                return
+            d = Decision.decode(reply.ok.payload.to_bytes())
+            if d.accepted:
+                counts["accepted"] += 1
+                lat.append((time.perf_counter() - sent) * 1e3)
+            else:
+                counts["denied"] += 1
+                if len(reasons) < 3:
+                    reasons.append(d.reason)
+
+        t0 = time.perf_counter()
+        deadline = t0 + seconds
+        seq = 0
+        while time.perf_counter() < deadline:
+            if len(inflight) >= window:
+                collect()
+            seq += 1
+            ev = start_ev if seq % 2 else finish_ev
+            payload = EventSubmission(seq=seq, event=ev, kind="request").encode()
+            inflight.append((querier.get(payload=payload), time.perf_counter()))
+        while inflight:
+            collect()
+        elapsed = time.perf_counter() - t0
+        querier.undeclare()
+    print(json.dumps({"machine": machine, "elapsed": elapsed, "sent": seq, **counts, "reasons": reasons,
+                      "p50": pct(lat, 50) if lat else None, "p99": pct(lat, 99) if lat else None}), flush=True)
+    return 0
+
+
+# ----------------------------------------------------------------------------- driver
+class Procs:
+    def __init__(self):
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, *args, **kw) -> subprocess.Popen:
+        p = subprocess.Popen([sys.executable, *args], cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                             **kw)
+        self.procs.append(p)
+        return p
+
+    def stop_all(self):
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def _journal_stats(output: str) -> str:
+    lines = [ln for ln in output.splitlines() if "journal:" in ln and "commits" in ln]
+    return lines[-1].split("; ", 1)[-1] if lines else "journal: (no statistics printed)"
+
+
+def journal_count(path: str) -> int:
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        return db.execute("SELECT COUNT(*) FROM journal WHERE kind = 'event'").fetchone()[0]
+    finally:
+        db.close()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="overseer bench grant", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=2000, help="latency samples (grants and raw queries each)")
+    ap.add_argument("--machines", type=int, default=4, choices=range(1, 5), help="concurrent machines")
+    ap.add_argument("--seconds", type=float, default=4.0, help="throughput phase duration")
+    ap.add_argument("--window", type=int, default=32, help="requests in flight per machine")
+    ap.add_argument("--dir", default=None, help="where the journals go (default: a temporary folder)")
+    ap.add_argument("--out", default=None, help="write all latency samples (ms) as JSON here")
+    ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "SECONDS"), help=argparse.SUPPRESS)
+    ap.add_argument("--machine", nargs=6, metavar=("ENDPOINT", "CELL", "ID", "SECONDS", "WINDOW", "START"),
+                    help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.echo:
+        return echo_server(args.echo[0], float(args.echo[1]))
+    if args.machine:
+        e, cell, m, sec, w, start = args.machine
+        return machine_load(e, cell, m, float(sec), int(w), float(start))
+
+    from services.common.protocol.supervisor import EventSubmission
+    from services.common.session import BusOptions, free_port, open_session, wait_for_port
+    from services.supervisor.client import SupervisorClient
+    from services.supervisor.process import SupervisorProcess
+
+    workdir = args.dir or tempfile.mkdtemp(prefix="overseer-bench-grant-")
+    os.makedirs(workdir, exist_ok=True)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    procs = Procs()
+    sups: list[SupervisorProcess] = []
+    results: dict = {}
+    try:
+        procs.start("-m", "services.cli", "router", "--listen", endpoint, stdout=subprocess.DEVNULL)
+        wait_for_port("127.0.0.1", port, timeout=20)
+        echo = procs.start(str(Path(__file__)), "--echo", endpoint, "3600", stdout=subprocess.PIPE, text=True)
+        echo.stdout.readline()
+        print(f"router {endpoint}; journals in {workdir}", flush=True)
+
+        # ---- phase 1+2: raw RTT and grant latency, interleaved
+        paper_journal = os.path.join(workdir, "paper.sqlite")
+        sup = SupervisorProcess(endpoint, paper_journal, cell="bench", model="paper",
+                                extra=["--rate-limit", "0"])
+        sups.append(sup)
+        raw, grant = [], []
+        with open_session(BusOptions(connect=[endpoint])) as s:
+            sup.wait_ready(s)
+            echo_q = s.declare_querier(ECHO_KEY, timeout=5, express=True)
+            client = SupervisorClient(s, "bench", timeout=5)
+            seqs = {"first_task": 0, "conveyor": 0, "second_task": 0}
+            queriers = {m: s.declare_querier(f"overseer/bench/supervisor/event/{m}", timeout=5, express=True)
+                        for m in seqs}
+            i = 0
+
+            def one_grant():
+                nonlocal i
+                ev = NOMINAL[i % len(NOMINAL)]
+                m = OWNER[ev]
+                seqs[m] += 1
+                payload = EventSubmission(seq=seqs[m], event=ev, kind="request").encode()
+                t = time.perf_counter()
+                replies = list(queriers[m].get(payload=payload))
+                dt = (time.perf_counter() - t) * 1e3
+                from services.common.protocol.supervisor import Decision
+                d = Decision.decode(replies[0].ok.payload.to_bytes())
+                if not d.accepted:
+                    raise RuntimeError(f"grant {ev} of {m} refused: {d.reason}")
+                i += 1
+                return dt
+
+            def one_raw():
+                t = time.perf_counter()
+                replies = list(echo_q.get(payload=b"\x80"))
+                dt = (time.perf_counter() - t) * 1e3
+                assert replies and replies[0].ok is not None
+                return dt
+
+            for _ in range(50):  # warm up both paths
+                one_raw()
+                one_grant()
+            blocks = 10
+            per = max(1, args.n // blocks)
+            for b in range(blocks):
+                raw += [one_raw() for _ in range(per)]
+                grant += [one_grant() for _ in range(per)]
+                print(f"  latency block {b + 1}/{blocks}: raw p50 {pct(raw[-per:], 50):.3f} ms, "
+                      f"grant p50 {pct(grant[-per:], 50):.3f} ms", flush=True)
+            st = client.state()
+            client.close()
+            for q in [echo_q, *queriers.values()]:
+                q.undeclare()
+        sup.stop()
+        paper_stats = _journal_stats(sup.output())
+        durable_paper = journal_count(paper_journal)
+        expected_paper = 50 + blocks * per
+        results["latency"] = {"raw": raw, "grant": grant}
+
+        # ---- phase 3: sustained throughput from concurrent machines
+        line_journal = os.path.join(workdir, "bench_line.sqlite")
+        sup = SupervisorProcess(endpoint, line_journal, cell="bench", model="bench_line",
+                                extra=["--rate-limit", "0"])
+        sups.append(sup)
+        with open_session(BusOptions(connect=[endpoint])) as s:
+            sup.wait_ready(s)
+        machines = list(STATIONS)[:args.machines]
+
+        def load(cell):
+            start_at = time.time() + 2.0
+            loads = [procs.start(str(Path(__file__)), "--machine", endpoint, cell, m, str(args.seconds),
+                                 str(args.window), str(start_at), stdout=subprocess.PIPE, text=True)
+                     for m in machines]
+            res = []
+            for p in loads:
+                out, _ = p.communicate(timeout=args.seconds + 60)
+                res.append(json.loads(out.strip().splitlines()[-1]))
+            return res
+
+        ceiling = load("echo")
+        outs = load("bench")
+        sup.stop()
+        durable_line = journal_count(line_journal)
+        line_stats = _journal_stats(sup.output())
+    finally:
+        for sp in sups:
+            sp.close()
+        procs.stop_all()
+
+    accepted = sum(o["accepted"] for o in outs)
+    denied = sum(o["denied"] + o["errors"] for o in outs)
+    span = max(o["elapsed"] for o in outs)
+    rate = accepted / span
+    raw_p50, raw_p99 = pct(raw, 50), pct(raw, 99)
+    g_p50, g_p90, g_p99, g_max = pct(grant, 50), pct(grant, 90), pct(grant, 99), max(grant)
+    print()
+    print(f"supervisor grant benchmark  (n={len(grant)} grants, {len(raw)} raw queries; "
+          f"{len(machines)} machines x window {args.window} for {args.seconds:g} s)")
+    print(f"  raw Zenoh query RTT        p50 {raw_p50:.3f} ms   p90 {pct(raw, 90):.3f}   p99 {raw_p99:.3f}   "
+          f"max {max(raw):.3f}")
+    print(f"  request -> decision        p50 {g_p50:.3f} ms   p90 {g_p90:.3f}   p99 {g_p99:.3f}   "
+          f"max {g_max:.3f}   (mean {statistics.fmean(grant):.3f})")
+    print(f"  decision overhead          p50 {g_p50 - raw_p50:+.3f} ms over the raw RTT "
+          f"(journal commit with fsync, decode, decide, reply)")
+    print(f"  sustained decisions/s      {rate:,.0f}   ({accepted} accepted, {denied} not accepted, "
+          f"{span:.2f} s; per machine " + ", ".join(f"{o['machine']} {o['accepted'] / o['elapsed']:,.0f}/s"
+                                                   for o in outs) + ")")
+    ceil = sum(o["accepted"] for o in ceiling) / max(o["elapsed"] for o in ceiling)
+    print(f"  no-work ceiling            {ceil:,.0f}/s   (same load against a queryable that grants at once: "
+          f"the bus + load generators on this machine; supervisor at {rate / ceil:.0%} of it)")
+    print(f"  windowed latency           p50 {statistics.median([o['p50'] for o in outs if o['p50']]):.3f} ms, "
+          f"p99 {max(o['p99'] for o in outs if o['p99']):.3f} ms (with {args.window} in flight per machine)")
+    print(f"  durability                 paper journal {durable_paper}/{expected_paper} grants, "
+          f"bench journal {durable_line}/{accepted} acknowledged decisions")
+    print(f"  grant run {paper_stats}")
+    print(f"  throughput run {line_stats}")
+    ok_p99 = g_p99 <= 2.0
+    ok_ratio = g_p50 <= 1.5 * raw_p50
+    ok_rate = rate >= 5000
+    ok_durable = durable_line == accepted and durable_paper == expected_paper
+    print()
+    print(f"  p99 <= 2 ms                {'PASS' if ok_p99 else 'FAIL'}  ({g_p99:.3f} ms)")
+    print(f"  p50 <= 1.5 x raw RTT       {'PASS' if ok_ratio else 'FAIL'}  (ratio {g_p50 / raw_p50:.2f})")
+    print(f"  >= 5,000 decisions/s       {'PASS' if ok_rate else 'FAIL'}  ({rate:,.0f}/s, "
+          f"{rate / 5000:.2f} x target)")
+    print(f"  every decision durable     {'PASS' if ok_durable else 'FAIL'}")
+    for o in outs:
+        if o["reasons"]:
+            print(f"  {o['machine']} not accepted: {o['reasons']}")
+    if args.out:
+        Path(args.out).write_text(json.dumps({**results, "throughput": outs}))
+    return 0 if ok_durable else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
