@@ -67,18 +67,17 @@ class LegKinematics:
 
         Returns (joints, jacobians at the solution, worst residual in metres).
         Targets out of reach give the closest reachable pose (damped, clamped to limits).
+        The four legs are independent 3x3 problems, solved together (batched).
         """
-        q = np.clip(guess, self.lower, self.upper).copy()
-        for _ in range(iterations):
-            feet = self.feet(q)
-            err = targets - feet
-            if np.abs(err).max() < tol:
-                break
+        q = np.minimum(np.maximum(guess, self.lower), self.upper)
+        eye = damping * np.eye(3)
+        for k in range(iterations + 1):
+            err = targets - self.feet(q)
             jac = self.jacobians()
-            for i in range(4):
-                j = jac[i]
-                dq = j.T @ np.linalg.solve(j @ j.T + damping * np.eye(3), err[i])
-                q[i] += np.clip(dq, -0.4, 0.4)
-            q = np.clip(q, self.lower, self.upper)
-        feet = self.feet(q)
-        return q, self.jacobians(), float(np.abs(targets - feet).max())
+            worst = float(np.abs(err).max())
+            if worst < tol or k == iterations:
+                break
+            jjt = jac @ jac.transpose(0, 2, 1) + eye
+            dq = (jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, err[:, :, None]))[:, :, 0]
+            q = np.minimum(np.maximum(q + np.minimum(np.maximum(dq, -0.4), 0.4), self.lower), self.upper)
+        return q, jac, worst
