@@ -19,6 +19,8 @@ import threading
 import time
 from pathlib import Path
 
+import graphviz
+
 import des
 from des.explain import Explainer
 from des.io_ads import write_ads
@@ -27,15 +29,19 @@ from des.io_json import write_json
 from des.model import ModelError, load_cell
 
 EXPLAIN_LIMIT = 200_000  # product states above which explanations are skipped
+DOT_LIMIT = 50_000  # transitions above which no DOT file is written (nobody can read it)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("model", help="model file (models/NAME.toml) or built-in model name")
     parser.add_argument("--out", metavar="DIR", help="output folder (default out/<cell>)")
     parser.add_argument("--explain", action="store_true",
-                        help="explain every disabled event in full (default: one line each)")
+                        help="explain every disabled event in full (default: one line each), "
+                             "even for big models")
     parser.add_argument("--no-explain", action="store_true",
                         help="list the control data without reasons")
+    parser.add_argument("--max-list", type=int, default=60, metavar="N",
+                        help="list the control data of at most N states (default 60, -1: all)")
     parser.add_argument("--max-draw", type=int, default=400, metavar="N",
                         help="draw (SVG) only automata with at most N states (default 400)")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
@@ -141,12 +147,12 @@ def _run(args) -> int:
 
     explainer = None
     want_reasons = not args.no_explain
-    if want_reasons or not sup.n_states:
-        prog.start("explanations")
-        explainer = Explainer(plant, spec, specs=cell.specs, supervisor=sup)
-        if len(explainer.p.pairs) > EXPLAIN_LIMIT and sup.n_states:
-            explainer = None
-        prog.done()
+    too_big = plant.n_states * spec.n_states > EXPLAIN_LIMIT and not args.explain
+    if (want_reasons or not sup.n_states) and not too_big:
+        prog.start("explanations (replaying SUPCON on G x E)")
+        explainer = Explainer(plant, spec, specs=cell.specs,
+                              supervisor=sup if sup.n_states else None)
+        prog.done(f"{len(explainer.p.pairs)} product states")
 
     out = Path(args.out) if args.out else Path("out") / cell.name
     if not sup.n_states:
@@ -178,7 +184,8 @@ def _run(args) -> int:
     if not condat:
         print("  none: S disables nothing the plant can do")
     width = max((len(cell.event_label(e)) for evs in condat.values() for e in evs), default=0)
-    for x, evs in condat.items():
+    shown = list(condat.items()) if args.max_list < 0 else list(condat.items())[:args.max_list]
+    for x, evs in shown:
         sname = f" ({sup.state_names[x]})" if sup.state_names else ""
         print(f"  state {x}{sname}:")
         for e in evs:
@@ -189,13 +196,17 @@ def _run(args) -> int:
                 print(f"    {label}: {explainer.why(x, e)}")
             else:
                 print(f"    {label:<{width}}  {explainer.why(x, e).brief()}")
-    if explainer is None and want_reasons:
-        print("  (reasons skipped: the product G x E is too large to replay)")
-    _write(cell, plant, spec, sup, condat, out, args, prog, explainer)
-    return 0
+    if len(shown) < len(condat):
+        print(f"  ... and {len(condat) - len(shown)} more states (all of them in control.json; "
+              f"--max-list -1 lists every state)")
+    if explainer is None and want_reasons and condat:
+        print(f"  (reasons skipped: G x E may have up to {plant.n_states * spec.n_states} states, "
+              f"more than {EXPLAIN_LIMIT} to replay; --explain forces it)")
+    return _write(cell, plant, spec, sup, condat, out, args, prog, explainer)
 
 
-def _write(cell, plant, spec, sup, condat, out: Path, args, prog, explainer) -> None:
+def _write(cell, plant, spec, sup, condat, out: Path, args, prog, explainer) -> int:
+    """Write the results; 0, or 1 (with a message) when the folder cannot be written."""
     prog.start(f"write {out}")
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -210,6 +221,7 @@ def _write(cell, plant, spec, sup, condat, out: Path, args, prog, explainer) -> 
         path = out / "control.json"
         path.write_text(json.dumps(control, indent=1) + "\n", encoding="utf-8")
         written.append(path)
+        skipped = []
         drawings = [("supervisor", sup, f"supervisor S = SUPCON(G, E) of {cell.name}"),
                     ("plant", plant, f"plant G = SYNC of {cell.name}'s machines"),
                     ("spec", spec, f"specification E = MEET of {cell.name}'s specifications")]
@@ -217,24 +229,32 @@ def _write(cell, plant, spec, sup, condat, out: Path, args, prog, explainer) -> 
                      for mid, m in cell.machines.items()]
         drawings += [(f"spec_{sid}", s, cell.spec_titles.get(sid, sid))
                      for sid, s in cell.specs.items()]
-        skipped = []
         can_draw = dot_available()
         for stem, a, title in drawings:
             full = f"{title}: {a.n_states} states, {a.n_transitions} transitions"
+            if a.n_transitions > DOT_LIMIT:
+                skipped.append(stem)
+                continue
             written.append(write_dot(a, out / f"{stem}.dot", title=full))
             if can_draw and a.n_states <= args.max_draw:
-                written.append(render(written[-1].read_text(), out / f"{stem}.svg",
-                                      engine=layout_engine(a)))
+                try:
+                    written.append(render(written[-1].read_text(), out / f"{stem}.svg",
+                                          engine=layout_engine(a)))
+                except (RuntimeError, graphviz.ExecutableNotFound,
+                        graphviz.CalledProcessError) as exc:
+                    print(f"overseer synth: drawing {stem} failed: {exc}", file=sys.stderr)
             elif can_draw:
                 skipped.append(stem)
     except OSError as exc:
         prog.done("failed")
         print(f"overseer synth: cannot write to {out}: {exc}", file=sys.stderr)
-        raise SystemExit(1)
+        return 1
     prog.done(f"{len(written)} files")
     print()
     print(f"wrote {out}/: " + " ".join(p.name for p in written))
     if not dot_available():
         print("(no SVG drawings: Graphviz's `dot` is not installed; apt-get install graphviz)")
     elif skipped:
-        print(f"(not drawn, more than {args.max_draw} states: {', '.join(skipped)})")
+        print(f"(not drawn: {', '.join(skipped)}; SVG only up to {args.max_draw} states "
+              f"(--max-draw), DOT up to {DOT_LIMIT} transitions)")
+    return 0

@@ -267,6 +267,7 @@ class Explainer:
 
     # ------------------------------------------------------- supervisor map
     def _map_supervisor(self) -> list[int]:
+        """Product state of every supervisor state (and a BFS tree for the prefixes)."""
         if self._sup_map is not None:
             return self._sup_map
         S = self.supervisor
@@ -274,6 +275,7 @@ class Explainer:
             raise ValueError("no supervisor given to explain")
         ss = self._succ_dicts(S)
         m = [-1] * S.n_states
+        parent: list[tuple[int, int] | None] = [None] * S.n_states
         if S.n_states and self.p.pairs:
             m[S.initial] = 0
             queue = deque([S.initial])
@@ -287,32 +289,21 @@ class Explainer:
                                          f"L(G) ∩ L(E): not a supervisor of this plant/spec")
                     if m[y] < 0:
                         m[y] = q
+                        parent[y] = (x, ev)
                         queue.append(y)
         self._sup_map = m
         self._sup_succ = ss
+        self._sup_parent = parent
         return m
 
     def _prefix(self, state: int) -> list[int]:
         """Shortest string of the supervisor from its initial state to `state`."""
-        S = self.supervisor
-        ss = self._sup_succ
-        parent: dict[int, tuple[int, int] | None] = {S.initial: None}
-        queue = deque([S.initial])
-        while queue:
-            x = queue.popleft()
-            if x == state:
-                break
-            for ev in sorted(ss[x]):
-                y = ss[x][ev]
-                if y not in parent:
-                    parent[y] = (x, ev)
-                    queue.append(y)
+        self._map_supervisor()
         out = []
         cur = state
-        while parent.get(cur) is not None:
-            x, ev = parent[cur]
+        while self._sup_parent[cur] is not None:
+            cur, ev = self._sup_parent[cur]
             out.append(ev)
-            cur = x
         return out[::-1]
 
     # ------------------------------------------------------------- queries

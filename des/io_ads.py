@@ -38,6 +38,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
+
 from des.automaton import Automaton
 from des.io_errors import ReadError
 
@@ -73,7 +75,7 @@ def format_ads(a: Automaton) -> str:
         "# If no marker states, leave line blank.",
         "# End marker list with blank line.",
     ]
-    out += [str(m) for m in sorted(perm[int(s)] for s in a.marked)]
+    out += [str(m) for m in sorted(perm[s] for s in a.marked.tolist())]
     out += [
         "",
         "Vocal states:",
@@ -102,7 +104,7 @@ def format_ads(a: Automaton) -> str:
         inverse = sorted(range(a.n_states), key=lambda s: perm[s])
         for s in inverse:
             meta.append(f"# overseer: state {perm[s]} = {_one_line(a.state_names[s])}")
-    rows = sorted((perm[int(s)], int(e), perm[int(d)]) for s, e, d in a.transitions)
+    rows = sorted((perm[s], e, perm[d]) for s, e, d in a.transitions.tolist())
     out += [f"{s} {e} {d}" for s, e, d in rows]
     if meta:
         out += [""] + meta
@@ -133,8 +135,13 @@ def parse_ads(text: str, *, file: str | None = None, name: str | None = None) ->
     seen = set()
 
     for lineno, raw in enumerate(text.splitlines(), start=1):
+        if section == "transitions" and raw[:1].isdigit():  # fast path: "src event dst"
+            toks = raw.split()
+            if len(toks) == 3 and toks[1].isdigit() and toks[2].isdigit() and toks[0].isdigit():
+                transitions.append(((int(toks[0]), int(toks[1]), int(toks[2])), lineno))
+                continue
         stripped = raw.strip()
-        meta = _META.match(stripped)
+        meta = _META.match(stripped) if stripped[:1] == "#" else None
         if meta:
             kind, number, value = meta.group(1), int(meta.group(2)), meta.group(3)
             if kind == "event":
@@ -206,32 +213,51 @@ def parse_ads(text: str, *, file: str | None = None, name: str | None = None) ->
     for s, lineno in marked:
         if not 0 <= s < size:
             raise bad(f"marker state {s} out of range 0..{size - 1}", lineno)
-    seen_keys: dict[tuple[int, int], tuple[int, int]] = {}
-    for (s, e, d), lineno in transitions:
-        for what, q in (("source", s), ("target", d)):
-            if not 0 <= q < size:
-                raise bad(f"transition {s} {e} {d}: {what} state {q} out of range "
-                          f"0..{size - 1}", lineno)
-        if e < 0:
-            raise bad(f"transition {s} {e} {d}: event codes are >= 0", lineno)
-        prev = seen_keys.get((s, e))
-        if prev is not None and prev[0] != d:
-            raise bad(f"nondeterministic: state {s} has event {e} to {prev[0]} (line "
-                      f"{prev[1]}) and to {d}", lineno)
-        seen_keys[(s, e)] = (d, lineno)
+    _check_transitions(transitions, size, bad)
     if size == 0 and transitions:
         raise bad("transitions given for an automaton of 0 states", transitions[0][1])
-    alphabet = sorted({e for (_, e, _), _ in transitions} | set(ctrl_override) | declared)
+    alphabet = sorted({t[1] for t, _ in transitions} | set(ctrl_override) | declared)
     controllable = [e for e in alphabet if ctrl_override.get(e, e % 2 == 1)]
     names = None
     if state_names and size:
         names = [state_names.get(s, str(s)) for s in range(size)]
     return Automaton(
-        size, [t for t, _ in transitions],
+        size, np.array([t for t, _ in transitions], dtype=np.int64).reshape(-1, 3),
         marked=range(size) if mark_all else [s for s, _ in marked], initial=0,
         alphabet=alphabet, controllable=controllable,
         name=name or title or (Path(file).stem if file else "DES"),
         event_names=event_names, state_names=names)
+
+
+def _check_transitions(transitions, size: int, bad) -> None:
+    """Range and determinism of all transitions at once; the first problem by line."""
+    if not transitions:
+        return
+    arr = np.array([t for t, _ in transitions], dtype=np.int64)
+    lines = np.array([ln for _, ln in transitions], dtype=np.int64)
+    src, ev, dst = arr[:, 0], arr[:, 1], arr[:, 2]
+    problems = []  # (line, message)
+    for what, col in (("source", src), ("target", dst)):
+        out = np.flatnonzero((col < 0) | (col >= size))
+        if out.size:
+            i = int(out[0])
+            problems.append((int(lines[i]), f"transition {src[i]} {ev[i]} {dst[i]}: {what} state "
+                                            f"{col[i]} out of range 0..{size - 1}"))
+    neg = np.flatnonzero(ev < 0)
+    if neg.size:
+        i = int(neg[0])
+        problems.append((int(lines[i]), f"transition {src[i]} {ev[i]} {dst[i]}: event codes "
+                                        f"are >= 0"))
+    order = np.lexsort((lines, ev, src))
+    s, e, d, ln = src[order], ev[order], dst[order], lines[order]
+    clash = np.flatnonzero((s[1:] == s[:-1]) & (e[1:] == e[:-1]) & (d[1:] != d[:-1]))
+    if clash.size:
+        i = int(clash[np.argmin(ln[clash + 1])])
+        problems.append((int(ln[i + 1]), f"nondeterministic: state {s[i]} has event {e[i]} to "
+                                         f"{d[i]} (line {ln[i]}) and to {d[i + 1]}"))
+    if problems:
+        line, msg = min(problems)
+        raise bad(msg, line)
 
 
 def write_ads(a: Automaton, path) -> Path:

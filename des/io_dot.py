@@ -41,20 +41,19 @@ def to_dot(a: Automaton, *, title: str | None = None, event_names: bool = True,
     if a.n_states:
         lines.append('  __start [shape=point, width=0.08, label=""];')
         lines.append(f"  __start -> {int(a.initial)};")
-    marked = set(int(s) for s in a.marked)
+    marked = set(a.marked.tolist())
     for s in range(a.n_states):
         label = str(s)
         if state_names and a.state_names is not None and a.state_names[s] not in ("", str(s)):
             label += "\n" + a.state_names[s]
         shape = "doublecircle" if s in marked else "circle"
         lines.append(f"  {s} [label={_quote(label)}, shape={shape}];")
-    for src, ev, dst in a.transitions:
-        ev = int(ev)
+    for src, ev, dst in a.transitions.tolist():
         label = str(ev)
         if event_names and ev in a.event_names:
             label += " " + a.event_names[ev]
         style = "solid" if ev in ctrl else "dashed"
-        lines.append(f"  {int(src)} -> {int(dst)} [label={_quote(label)}, style={style}];")
+        lines.append(f"  {src} -> {dst} [label={_quote(label)}, style={style}];")
     lines.append("}")
     return "\n".join(lines) + "\n"
 

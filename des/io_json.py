@@ -19,6 +19,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from des.automaton import Automaton
 from des.io_errors import ReadError
 
@@ -34,10 +36,10 @@ def to_dict(a: Automaton) -> dict:
         "name": a.name,
         "n_states": int(a.n_states),
         "initial": int(a.initial),
-        "marked": [int(s) for s in a.marked],
+        "marked": a.marked.tolist(),
         "alphabet": [int(e) for e in a.alphabet],
         "controllable": [int(e) for e in a.controllable],
-        "transitions": [[int(s), int(e), int(d)] for s, e, d in a.transitions],
+        "transitions": a.transitions.tolist(),
         "event_names": {str(int(k)): str(v) for k, v in sorted(a.event_names.items())},
         "state_names": None if a.state_names is None else [str(s) for s in a.state_names],
     }
@@ -83,11 +85,16 @@ def from_dict(doc, *, file: str | None = None) -> Automaton:
     rows = doc["transitions"]
     if not isinstance(rows, list):
         raise bad("'transitions' must be a list of [src, event, dst] triples")
-    transitions = []
-    for i, row in enumerate(rows):
-        if not isinstance(row, list) or len(row) != 3:
-            raise bad(f"transitions[{i}] must be a [src, event, dst] triple, got {row!r}")
-        transitions.append(tuple(integer(v, f"transitions[{i}]") for v in row))
+    if all(type(r) is list and len(r) == 3 and type(r[0]) is int and type(r[1]) is int
+           and type(r[2]) is int for r in rows):  # fast path, the usual case
+        transitions = np.array(rows, dtype=np.int64).reshape(-1, 3)
+    else:
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != 3:
+                raise bad(f"transitions[{i}] must be a [src, event, dst] triple, got {row!r}")
+            for v in row:
+                integer(v, f"transitions[{i}]")
+        raise bad("'transitions' must hold integers")  # not reached: integer() raised
     names = doc.get("event_names") or {}
     if not isinstance(names, dict):
         raise bad("'event_names' must be an object {code: name}")
@@ -125,7 +132,7 @@ def dumps(a: Automaton, indent: int | None = 1) -> str:
     lines = []
     for key, value in d.items():
         if key == "transitions" and value:
-            body = ",\n".join(pad * 2 + json.dumps(r) for r in value)
+            body = ",\n".join(f"{pad * 2}[{s}, {e}, {d}]" for s, e, d in value)
             lines.append(f'{pad}"{key}": [\n{body}\n{pad}]')
         elif key in ("event_names", "state_names") and value:
             items = value.items() if isinstance(value, dict) else enumerate(value)

@@ -27,9 +27,9 @@ def to_bytes(a: Automaton) -> bytes:
     if a.n_states and a.initial != 0:
         perm[0], perm[a.initial] = a.initial, 0
     nxt: dict[int, list[list[int]]] = {}
-    for s, e, d in a.transitions:
-        nxt.setdefault(perm[int(s)], []).append([int(e), perm[int(d)]])
-    marked = {perm[int(s)] for s in a.marked}
+    for s, e, d in a.transitions.tolist():
+        nxt.setdefault(perm[s], []).append([e, perm[d]])
+    marked = {perm[s] for s in a.marked.tolist()}
     states = {}
     for q in range(a.n_states):
         rows = sorted(nxt.get(q, []))
