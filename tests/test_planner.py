@@ -30,6 +30,9 @@ silence_leak_report()  # OMPL's nanobind leak report at exit is noise, not a tes
 REPO = Path(__file__).resolve().parent.parent
 FIXTURE = REPO / "tests" / "fixtures" / "planner_world.xml"
 PAPER = world_for_cell("paper")
+# generous: the planner stops as soon as its path is within 5 % of the map's lower bound
+# (typically 0.1-0.3 s); the budget only matters on a loaded machine
+BUDGET = 5.0
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -185,7 +188,7 @@ def test_map_cache_is_keyed_by_the_world_file(tmp_path, monkeypatch):
 # --- paths -------------------------------------------------------------------------------
 def test_start_to_first_goal(paper, paper_geometry):
     tmap, planner = paper
-    res = planner.plan(site(tmap, "robot_start"), site(tmap, "first_goal"), 1.0)
+    res = planner.plan(site(tmap, "robot_start"), site(tmap, "first_goal"), BUDGET)
     assert res.ok, res.reason
     w0, wn = res.waypoints[0], res.waypoints[-1]
     assert (w0.x, w0.y) == pytest.approx(tmap.sites["robot_start"][:2])
@@ -196,7 +199,7 @@ def test_start_to_first_goal(paper, paper_geometry):
 
 def test_first_goal_to_second_floor_through_the_stairs(paper, paper_geometry):
     tmap, planner = paper
-    res = planner.plan(site(tmap, "first_goal"), site(tmap, "second_goal"), 1.0)
+    res = planner.plan(site(tmap, "first_goal"), site(tmap, "second_goal"), BUDGET)
     assert res.ok, res.reason
     zs = np.array([w.z for w in res.waypoints])
     assert zs[0] == 0.0 and zs[-1] == pytest.approx(0.66, abs=1e-6)
@@ -206,13 +209,21 @@ def test_first_goal_to_second_floor_through_the_stairs(paper, paper_geometry):
     assert len({round(w.z, 2) for w in climbing}) >= 3, sorted({round(w.z, 2) for w in climbing})
     for w in climbing:
         assert 1.2 <= w.x <= 2.4 and 0.3 <= w.y <= 2.1, f"off the staircase at intermediate height: {w}"
+        # the robot climbs facing up the stairs (+y; diagonally at most 40 deg where the
+        # path turns toward the mezzanine), not sideways
+        assert abs(math.remainder(w.yaw - math.pi / 2, 2 * math.pi)) < 0.7, f"not facing up the stairs: {w}"
+    # and it walks forward: inner waypoints face their direction of travel
+    wps = res.waypoints
+    backwards = [b for a, b, c in zip(wps, wps[1:], wps[2:])
+                 if abs(math.remainder(b.yaw - math.atan2(c.y - a.y, c.x - a.x), 2 * math.pi)) > math.pi / 2]
+    assert len(backwards) <= 2, backwards
     assert_path_sound(tmap, planner, res, paper_geometry, walkable_prefix="floor_")
 
 
 def test_path_length_close_to_the_grid_reference(paper):
     tmap, planner = paper
     s, g = site(tmap, "robot_start"), site(tmap, "second_goal")
-    res = planner.plan(s, g, 1.0)
+    res = planner.plan(s, g, BUDGET)
     assert res.ok, res.reason
     graph = reference.GridGraph(tmap)
     fast = reference.shortest(tmap, s[:2], g[:2], graph)       # 16-connected Dijkstra
@@ -225,7 +236,7 @@ def test_path_length_close_to_the_grid_reference(paper):
 
 def test_fixture_world_path_over_the_stairs(fixture_world):
     tmap, planner = fixture_world
-    res = planner.plan(site(tmap, "robot_start"), site(tmap, "second_goal"), 1.0)
+    res = planner.plan(site(tmap, "robot_start"), site(tmap, "second_goal"), BUDGET)
     assert res.ok, res.reason
     assert res.waypoints[-1].z == pytest.approx(0.66)
     assert len({round(w.z, 2) for w in res.waypoints}) >= 5
@@ -263,7 +274,7 @@ def test_invalid_starts(paper):
     x, y, _z, _yaw = tmap.sites["dock"]
     res = planner.plan((x, y, 0.0), g, 1.0)   # docked but facing the belt: overlaps it
     assert res.code == "start_in_obstacle" and "nearest free position" in res.reason
-    res = planner.plan((x, y, None), g, 1.0)  # any yaw: the docking heading fits
+    res = planner.plan((x, y, None), g, BUDGET)  # any yaw: the docking heading fits
     assert res.ok, res.reason
 
 
@@ -324,7 +335,7 @@ def test_service_answers_over_the_bus(router, paper):
             deadline = time.monotonic() + 5
             while not list(s_client.liveliness().get(keys.alive("t1", "planner"), timeout=1.0)):
                 assert time.monotonic() < deadline, "no liveliness token alive/planner"
-            good = _ask(s_client, "t1", PlanRequest(start="first_goal", goal="second_goal").encode())
+            good = _ask(s_client, "t1", PlanRequest(start="first_goal", goal="second_goal", budget_s=BUDGET).encode())
             assert good.ok and good.waypoints[-1].z == pytest.approx(0.66) and good.length > 5
             bad = _ask(s_client, "t1", b"\x00\x01garbage")
             assert not bad.ok and bad.code == "bad_request" and "msgpack" in bad.reason
@@ -372,7 +383,7 @@ def test_planner_cli_serves_until_terminated(router):
                 assert proc.poll() is None, proc.stderr.read()
                 assert time.monotonic() < deadline, "the planner service did not come up"
                 time.sleep(0.1)
-            reply = _ask(s, "t2", PlanRequest(start="robot_start", goal="second_goal").encode())
+            reply = _ask(s, "t2", PlanRequest(start="robot_start", goal="second_goal", budget_s=BUDGET).encode())
             assert reply.ok, reply.reason
     finally:
         proc.terminate()

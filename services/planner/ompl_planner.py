@@ -77,12 +77,14 @@ class Planner:
     the map arrays are shared)."""
 
     def __init__(self, tmap: TraversabilityMap, *, waypoint_spacing: float = 0.2,
-                 good_enough: float = 1.05, yaw_weight: float = 0.3, slice_s: float = 0.05):
+                 good_enough: float = 1.05, yaw_weight: float = 0.3, slice_s: float = 0.05,
+                 simplify_s: float = 0.05):
         self.map = tmap
         self.spacing = waypoint_spacing
         self.good_enough = good_enough
         self.yaw_weight = yaw_weight
         self.slice_s = slice_s
+        self.simplify_s = simplify_s
         self.labels = reference.components(tmap)
         self.graph = reference.GridGraph(tmap)
         self._free = tmap.free
@@ -305,7 +307,7 @@ class Planner:
                 continue  # nothing new since the last slice
             seen_cost = cost
             cand = og.PathGeometric(raw)
-            simp.simplify(cand, max(0.0, min(self.slice_s, deadline - time.perf_counter())))
+            simp.simplify(cand, max(0.0, min(self.simplify_s, deadline - time.perf_counter())))
             poses = [(st.getX(), st.getY(), st.getYaw()) for st in cand.getStates()]
             plen = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(poses, poses[1:]))
             if plen < best_len:
@@ -325,34 +327,71 @@ class Planner:
         return PlanResult(ok=True, waypoints=waypoints, length=length, plan_s=time.perf_counter() - t0,
                           solve_s=solve_s, reference_length=ref_len)
 
-    def _face_travel(self, wps: list[Waypoint], keep_goal_yaw: bool) -> list[Waypoint]:
-        """Turn every inner waypoint to face the direction of travel where that keeps the
-        path valid (a quadruped walks forward best, and climbs stairs facing them); BIT*
-        treats yaw as a free coordinate, so its yaws are often sideways.  Greedy and safe:
-        a new yaw is kept only when its pose, the motion from the previous (final) waypoint
-        and the motion to the next (original) one are valid, so the path stays valid."""
-        out = [wps[0]]
-        last = len(wps) - 1
-        for k in range(1, len(wps)):
-            w = wps[k]
-            if k == last and keep_goal_yaw:
-                out.append(w)
-                continue
-            nxt = wps[min(k + 1, last)]
-            prv = wps[k - 1]
+    def _face_travel(self, wps: list[Waypoint], keep_goal_yaw: bool, max_rounds: int = 60) -> list[Waypoint]:
+        """Choose the yaw of every inner waypoint so the robot faces its direction of travel
+        as much as the footprint allows (a quadruped walks forward best and climbs stairs
+        facing them); BIT* treats yaw as a free coordinate, so its yaws are often sideways.
+
+        A shortest path over yaw candidates per waypoint (the travel heading and seven
+        turns of it by multiples of 45 deg, the planner's yaw and its half turn), cost =
+        misalignment with the heading + a little for turning, with lazy edge checks: the
+        best assignment is computed ignoring motion validity, its motions are checked, the
+        invalid ones are removed and it is computed again.  The planner's own yaws are
+        always a valid assignment, so there is always an answer; after `max_rounds` that is
+        the one returned."""
+        n = len(wps)
+        if n < 3:
+            return wps
+        last = n - 1
+        cands: list[list[float]] = []
+        heads: list[float] = []
+        for k, w in enumerate(wps):
+            prv, nxt = wps[max(k - 1, 0)], wps[min(k + 1, last)]
             dx, dy = nxt.x - prv.x, nxt.y - prv.y
-            if k == last:
-                dx, dy = w.x - prv.x, w.y - prv.y
-            cand = w
-            if math.hypot(dx, dy) > 1e-9:
-                c = Waypoint(w.x, w.y, w.z, math.atan2(dy, dx))
-                p = out[-1]
-                if (self.state_valid(c.x, c.y, c.yaw)
-                        and self.motion_valid((p.x, p.y, p.yaw), (c.x, c.y, c.yaw))
-                        and (k == last or self.motion_valid((c.x, c.y, c.yaw), (nxt.x, nxt.y, nxt.yaw)))):
-                    cand = c
-            out.append(cand)
-        return out
+            h = math.atan2(dy, dx) if math.hypot(dx, dy) > 1e-9 else w.yaw
+            heads.append(h)
+            if k == 0 or (k == last and keep_goal_yaw):
+                cands.append([w.yaw])
+                continue
+            c = [w.yaw, _wrap(w.yaw + math.pi)] + [_wrap(h + j * math.pi / 4) for j in range(8)]
+            cands.append([y for y in c if self.state_valid(w.x, w.y, y)])
+        node_cost = [np.array([abs(_wrap(y - heads[k])) for y in cs]) for k, cs in enumerate(cands)]
+        turn = 0.2
+        known: dict[tuple[int, int, int], bool] = {}  # (k, a, b) -> motion k:a -> k+1:b valid
+        invalid: list[list[tuple[int, int]]] = [[] for _ in range(last)]
+        for _ in range(max_rounds):
+            # Viterbi over the candidates, edges known invalid excluded
+            cost = node_cost[0].copy()
+            back: list[np.ndarray] = []
+            for k in range(last):
+                ya, yb = np.array(cands[k]), np.array(cands[k + 1])
+                step = turn * np.abs((yb[None, :] - ya[:, None] + math.pi) % (2 * math.pi) - math.pi)
+                total = cost[:, None] + step
+                for a, b in invalid[k]:
+                    total[a, b] = math.inf
+                arg = np.argmin(total, axis=0)
+                cost = total[arg, np.arange(len(yb))] + node_cost[k + 1]
+                back.append(arg)
+            if not np.isfinite(cost).any():
+                break
+            choice = [int(np.argmin(cost))]
+            for k in range(last - 1, -1, -1):
+                choice.append(int(back[k][choice[-1]]))
+            choice.reverse()
+            all_ok = True
+            for k in range(last):
+                key = (k, choice[k], choice[k + 1])
+                if key not in known:
+                    a, b = wps[k], wps[k + 1]
+                    known[key] = self.motion_valid((a.x, a.y, cands[k][choice[k]]),
+                                                   (b.x, b.y, cands[k + 1][choice[k + 1]]))
+                    if not known[key]:
+                        invalid[k].append((choice[k], choice[k + 1]))
+                if not known[key]:
+                    all_ok = False
+            if all_ok:
+                return [Waypoint(w.x, w.y, w.z, float(cands[k][choice[k]])) for k, w in enumerate(wps)]
+        return wps
 
     def _densify(self, poses: list[tuple[float, float, float]]) -> list[Waypoint]:
         """Waypoints every <= spacing metres along the path (yaw interpolated the short way
