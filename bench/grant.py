@@ -92,8 +92,9 @@ def echo_server(endpoint: str, seconds: float) -> int:
 
 def machine_load(endpoint: str, cell: str, machine: str, seconds: float, window: int, start_at: float) -> int:
     """A station submitting start/finish requests with `window` in flight; prints a JSON result."""
+    import msgpack
+
     from services.common import keys
-    from services.common.protocol.supervisor import Decision, EventSubmission
     from services.common.session import BusOptions, open_session
     start_ev, finish_ev = STATIONS[machine]
     counts = {"accepted": 0, "denied": 0, "errors": 0}
@@ -110,14 +111,14 @@ def machine_load(endpoint: str, cell: str, machine: str, seconds: float, window:
             if reply.ok is None:
                 counts["errors"] += 1
                 return
-            d = Decision.decode(reply.ok.payload.to_bytes())
-            if d.accepted:
+            d = msgpack.unpackb(reply.ok.payload.to_bytes())  # the load generator stays cheap
+            if d["accepted"]:
                 counts["accepted"] += 1
                 lat.append((time.perf_counter() - sent) * 1e3)
             else:
                 counts["denied"] += 1
                 if len(reasons) < 3:
-                    reasons.append(d.reason)
+                    reasons.append(d["reason"])
 
         t0 = time.perf_counter()
         deadline = t0 + seconds
@@ -127,7 +128,7 @@ def machine_load(endpoint: str, cell: str, machine: str, seconds: float, window:
                 collect()
             seq += 1
             ev = start_ev if seq % 2 else finish_ev
-            payload = EventSubmission(seq=seq, event=ev, kind="request").encode()
+            payload = msgpack.packb({"v": 1, "seq": seq, "event": ev, "kind": "request"})
             inflight.append((querier.get(payload=payload), time.perf_counter()))
         while inflight:
             collect()
@@ -158,6 +159,15 @@ class Procs:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (all its threads), from /proc."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
 
 
 def _journal_stats(output: str) -> str:
@@ -289,7 +299,9 @@ def main(argv=None) -> int:
             return res
 
         ceiling = load("echo")
+        cpu0 = cpu_seconds(sup.proc.pid)
         outs = load("bench")
+        sup_cpu = cpu_seconds(sup.proc.pid) - cpu0
         sup.stop()
         durable_line = journal_count(line_journal)
         line_stats = _journal_stats(sup.output())
@@ -319,6 +331,9 @@ def main(argv=None) -> int:
     ceil = sum(o["accepted"] for o in ceiling) / max(o["elapsed"] for o in ceiling)
     print(f"  no-work ceiling            {ceil:,.0f}/s   (same load against a queryable that grants at once: "
           f"the bus + load generators on this machine; supervisor at {rate / ceil:.0%} of it)")
+    print(f"  supervisor CPU             {sup_cpu * 1e6 / max(1, accepted):.0f} us per decision "
+          f"(all its threads: Zenoh, decisions, SQLite) -> {accepted / sup_cpu if sup_cpu else float('nan'):,.0f} "
+          f"decisions per CPU-second")
     print(f"  windowed latency           p50 {statistics.median([o['p50'] for o in outs if o['p50']]):.3f} ms, "
           f"p99 {max(o['p99'] for o in outs if o['p99']):.3f} ms (with {args.window} in flight per machine)")
     print(f"  durability                 paper journal {durable_paper}/{expected_paper} grants, "

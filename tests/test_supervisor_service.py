@@ -374,3 +374,41 @@ def test_halt_survives_restart(module_router, model, tmp_path):
         assert c.submit(3, seq=2).code == "halted"
     finally:
         c.close()
+
+
+# --------------------------------------------------------------------- durability order
+def test_reply_comes_only_after_the_journal_commit(cell):
+    import sqlite3
+    path = cell.service.journal.path
+    for e in NOMINAL:
+        d = cell.submit(e)
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)  # another connection sees only commits
+        try:
+            row = db.execute("SELECT machine, event FROM journal WHERE seq = ?", (d.supervisor_seq,)).fetchone()
+        finally:
+            db.close()
+        assert row == (OWNER[e], e)
+
+
+def test_concurrent_submissions_share_group_commits(module_router, tmp_path):
+    from services.common.protocol.supervisor import Decision, EventSubmission
+    line = CompiledModel(load_cell("bench_line"))
+    c = Cell(module_router, line, tmp_path / "j.sqlite", rate_limit=0)
+    try:
+        queriers = {m: c._cli_session.declare_querier(keys.supervisor_event(c.name, m), timeout=10)
+                    for m in ("station1", "station2", "station3")}
+        events = {"station1": (101, 103), "station2": (105, 107), "station3": (109, 111)}
+        pending = []
+        for i in range(100):
+            for m, q in queriers.items():
+                ev = events[m][i % 2]
+                pending.append(q.get(payload=EventSubmission(seq=i + 1, event=ev, kind="request").encode()))
+        decisions = [Decision.decode(h.recv().ok.payload) for h in pending]
+        assert all(d.accepted for d in decisions), {d.reason for d in decisions if not d.accepted}
+        assert sorted(d.supervisor_seq for d in decisions) == list(range(1, 301))
+        assert c.service.commits < 300, "every decision paid its own fsync: no group commit"
+        assert c.service.journal.entries_written == 300
+        for q in queriers.values():
+            q.undeclare()
+    finally:
+        c.close()

@@ -111,8 +111,9 @@ class Record:
         return cls(**d)
 
     def decision(self) -> Decision:
-        return Decision(accepted=self.kind == "event", code=self.code, reason=self.reason,
-                        supervisor_seq=self.supervisor_seq, state=self.state)
+        # built from our own validated state: skip pydantic's validation on this hot path
+        return Decision.model_construct(accepted=self.kind == "event", code=self.code, reason=self.reason,
+                                        supervisor_seq=self.supervisor_seq, state=self.state)
 
 
 @dataclass
