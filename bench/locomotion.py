@@ -1,7 +1,8 @@
 """Real-time factor of the world with the quadruped walking under its locomotion controller.
 
 Runs on one core (sched_setaffinity) and prints, for each scenario, simulated seconds per
-wall second, and the share of the wall time spent in the controller.  Scenarios:
+second of this process's CPU time (the real-time factor on one free core, robust to other
+work on the machine), the same per wall-clock second, and the controller's share.  Scenarios:
 
 * the cell's full world (models/worlds/paper.xml via services.physics.world: building,
   belt with rollers turning, box), robot walking at 0.3 m/s on the first floor;
@@ -47,20 +48,21 @@ def paper_world():
 
 
 def measure(model, data, seconds, ctl=None, extra=None):
-    """Step `seconds` of simulated time; returns (rtf, controller share of wall time)."""
+    """Step `seconds` of simulated time; returns (rtf in CPU time, rtf in wall time,
+    controller share of the CPU time)."""
     n = int(round(seconds / model.opt.timestep))
     t_ctl = 0.0
-    t0 = time.perf_counter()
+    c0, w0 = time.process_time(), time.perf_counter()
     for _ in range(n):
         if extra is not None:
             extra()
         if ctl is not None:
-            c0 = time.perf_counter()
+            t = time.process_time()
             ctl.step()
-            t_ctl += time.perf_counter() - c0
+            t_ctl += time.process_time() - t
         mujoco.mj_step(model, data)
-    wall = time.perf_counter() - t0
-    return seconds / wall, t_ctl / wall
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    return seconds / cpu, seconds / wall, t_ctl / cpu
 
 
 def main() -> int:
@@ -84,8 +86,9 @@ def main() -> int:
 
         holder = LocomotionController(model, data, prefix=prefix)
         holder.reset_pose(data, start[0], start[1], 0.0)  # standing pose held by the servos alone
-        ref_rtf, _ = measure(model, data, args.seconds, extra=belt)
-        rows.append(("paper world, servos hold pose, no controller (reference)", ref_rtf, 0.0, data))
+        ref_rtf, ref_wall, _ = measure(model, data, args.seconds, extra=belt)
+        rows.append(("paper world + belt, servos hold a standing pose, no controller (reference)",
+                     ref_rtf, ref_wall, 0.0))
         for label, command in (("standing", BodyCommand(mode="stand")),
                                ("walking 0.3 m/s", BodyCommand(vx=0.3, mode="walk"))):
             mujoco.mj_resetData(model, data)
@@ -93,10 +96,10 @@ def main() -> int:
             ctl = LocomotionController(model, data, prefix=prefix)
             ctl.reset_pose(data, start[0], start[1], 0.0)
             ctl.set_command(command)
-            rtf, share = measure(model, data, args.seconds, ctl, extra=belt)
+            rtf, wall, share = measure(model, data, args.seconds, ctl, extra=belt)
             s = ctl.state()
             rows.append((f"paper world + belt, robot {label} (x {s['x']:+.2f}, fallen {s['fallen']})",
-                         rtf, share, None))
+                         rtf, wall, share))
 
     stairs = test_world.Staircase()
     model = test_world.build(stairs=stairs, prefix="robot/")
@@ -105,23 +108,24 @@ def main() -> int:
     ctl.reset_pose(data, 0.0, 0.0, 0.0)
     ctl.set_command(BodyCommand(vx=0.25, mode="walk"))
     seconds = max(args.seconds, 15.0)
-    rtf, share = measure(model, data, seconds, ctl)
+    rtf, wall, share = measure(model, data, seconds, ctl)
     s = ctl.state()
     rows.append((f"test world, climbing stairs 0.25 m/s ({seconds:.0f} s, z {s['z']:.2f}, fallen {s['fallen']})",
-                 rtf, share, None))
+                 rtf, wall, share))
 
     print(f"locomotion real-time factor, one core (core {args.core}), timestep {model.opt.timestep * 1e3:.0f} ms, "
           f"controller at {1 / ctl.control_period:.0f} Hz")
     width = max(len(r[0]) for r in rows)
-    ref = rows[0][1] if rows and rows[0][0].startswith("paper world, servos") else None
-    for label, rtf, share, _ in rows:
-        ratio = f"  {rtf / ref:5.2f} of physics alone" if ref else ""
-        print(f"  {label:<{width}}  {rtf:7.1f}x real time  controller {100 * share:4.1f}% of wall{ratio}")
+    ref = rows[0][1] if rows and "reference" in rows[0][0] else None
+    print(f"  {'scenario':<{width}}  {'RTF cpu':>8}  {'RTF wall':>8}  {'ctl share':>9}  {'of physics alone':>16}")
+    for label, rtf, wall, share in rows:
+        ratio = f"{rtf / ref:16.2f}" if ref else f"{'-':>16}"
+        print(f"  {label:<{width}}  {rtf:7.1f}x  {wall:7.1f}x  {100 * share:8.1f}%  {ratio}")
     walking = [r for r in rows if "walking" in r[0]]
     if walking:
         verdict = "meets" if walking[0][1] >= TARGET_RTF else "MISSES"
-        print(f"target >= {TARGET_RTF:.0f}x real time with the robot walking in the full world: {verdict} "
-              f"({walking[0][1]:.1f}x)")
+        print(f"target >= {TARGET_RTF:.0f}x real time (CPU time, one core) with the robot walking in the full world: "
+              f"{verdict} ({walking[0][1]:.1f}x)")
     return 0
 
 
