@@ -1,0 +1,133 @@
+"""The conveyor's machine of the paper (M2: Idle, Working, Fail) as behaviours of the runtime.
+
+  Idle     keeps the belt stopped and requests 19 ("moving box"); the supervisor grants it
+           only right after the robot has docked (5), so the request waits, without
+           polling, for the state publication that enables it.
+  Working  runs the belt until the box has left it onto the robot's tray (resting there,
+           at rest, for `handover_s`), stops, requests 7.  A box on the floor is reported as 2.
+           With no box on the belt at the start it asks for one (sim: `spawn_box`).
+  Fail     puts a new box on the belt (sim: `spawn_box`; a real belt: the operator, then
+           `overseer ack`), then requests 15.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from services.common.machine import Behaviour, Context
+from services.common.protocol.machine import MachineCommand
+from services.conveyor.belt import SimBelt
+
+
+@dataclass
+class BeltConfig:
+    speed: float = 0.3  # m/s
+    handover_s: float = 0.8  # s the box must rest on the tray, off the belt
+    spawn_if_empty: bool = True
+    resend_s: float = 0.5  # s between repeated speed commands
+    still_speed: float = 0.03  # m/s: the box counts as at rest on the tray below this
+
+
+class _Belt(Behaviour):
+    def __init__(self, belt: SimBelt, config: BeltConfig):
+        self.belt, self.config = belt, config
+
+    def hold(self, ctx: Context) -> None:
+        self.belt.stop()
+
+    def detail(self) -> dict[str, Any]:
+        s = self.belt.state
+        if s is None:
+            return {}
+        return {"speed": round(s.speed, 3), "box_present": s.box_present, "box_on_belt": s.box_on_belt,
+                "box_on_tray": s.box_on_tray, "box_on_floor": s.box_on_floor, "box_x": round(s.box_x, 3)}
+
+
+class Idle(_Belt):
+    activity = "belt stopped; asking to move the box (granted after docking)"
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        self.belt.stop()
+
+    def tick(self, ctx: Context):
+        return 19
+
+
+class Working(_Belt):
+    activity = "belt running"
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        self.t_cmd = -1e9
+        self.asked_box = False
+        self.handed = None
+
+    def observe(self, ctx: Context) -> None:
+        s = self.belt.state
+        if s is not None and s.box_present and s.box_on_floor:
+            self.belt.stop()
+            ctx.report(2, why="box on the floor", box=[round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)])
+
+    def tick(self, ctx: Context):
+        s = self.belt.state
+        now = ctx.now()
+        if s is None:
+            ctx.say("waiting for the conveyor's state")
+            return None
+        if not self.asked_box and self.config.spawn_if_empty and not (s.box_present and (s.box_on_belt or s.box_on_tray)):
+            self.asked_box = True
+            ok, why = self.belt.spawn_box()
+            ctx.say(f"no box on the belt: {why}")
+            return None
+        if s.box_present and s.box_on_tray and abs(s.box_speed) < self.config.still_speed:
+            # on the tray and at rest: it has left the belt (it may still touch the belt's end plate)
+            self.belt.stop()
+            if self.handed is None:
+                self.handed = now
+            if now - self.handed >= self.config.handover_s:
+                return 7, {"why": "box on the tray", "box": [round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)]}
+            ctx.say("box on the tray; belt stopped")
+            return None
+        self.handed = None
+        if now - self.t_cmd >= self.config.resend_s or abs(self.belt.speed - self.config.speed) > 1e-9:
+            self.belt.run(self.config.speed)
+            self.t_cmd = now
+        ctx.say(f"belt running at {self.config.speed:.2f} m/s; box at x = {s.box_x:.2f}")
+        return None
+
+    def on_exit(self, ctx: Context) -> None:
+        self.belt.stop()
+
+
+class Fail(_Belt):
+    activity = "box dropped: getting a new box"
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        self.belt.stop()
+        self.tried = False
+        self.ready = False
+
+    def tick(self, ctx: Context):
+        if not self.tried:
+            self.tried = True
+            ok, why = self.belt.spawn_box()
+            self.ready = ok
+            self.activity = why if ok else f"{why}; waiting for an operator to put a box on the belt: `overseer ack`"
+        if not self.ready:
+            return None
+        s = self.belt.state
+        if s is not None and s.box_present and s.box_on_belt:
+            return 15, {"why": "new box on the belt"}
+        return None
+
+    def on_command(self, ctx: Context, command: MachineCommand):
+        if command.action != "ack":
+            return None
+        self.ready = True
+        return True, f"acknowledged by {command.operator}: leaving Fail once a box is on the belt"
+
+
+def conveyor_behaviours(belt: SimBelt, config: BeltConfig | None = None) -> dict[str, Callable[[], Behaviour]]:
+    config = config or BeltConfig()
+    return {"Idle": lambda: Idle(belt, config), "Working": lambda: Working(belt, config),
+            "Fail": lambda: Fail(belt, config)}

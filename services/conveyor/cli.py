@@ -1,0 +1,68 @@
+"""`overseer conveyor`: the conveyor belt's machine service (the paper's M2).
+
+    overseer conveyor --cell paper [--conveyor belt] [--speed 0.3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from services.common.session import BusOptions, add_bus_arguments, open_session
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--machine", default="conveyor", help="machine id in the model (default: %(default)s)")
+    parser.add_argument("--model", default=None, help="built-in model name or model file (default: the cell name)")
+    add_bus_arguments(parser)
+    parser.add_argument("--conveyor", default="belt", help="the {conveyor} key segment (default: %(default)s)")
+    parser.add_argument("--speed", type=float, default=0.3, help="belt speed while working, m/s (<= 0.5)")
+    parser.add_argument("--no-spawn", action="store_true",
+                        help="never ask the simulation for a box when the belt is empty")
+    parser.add_argument("-v", "--verbose", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    from services.common.machine import MachineRuntime, load_automaton
+    from services.conveyor.behaviours import BeltConfig, conveyor_behaviours
+    from services.conveyor.belt import SimBelt
+
+    if not 0 < args.speed <= 0.5:
+        print(f"overseer conveyor: --speed must be in (0, 0.5] m/s, got {args.speed}", file=sys.stderr)
+        return 2
+    try:
+        automaton = load_automaton(args.model or args.cell, args.machine)
+    except KeyError as exc:
+        print(f"overseer conveyor: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        print(f"overseer conveyor: cannot load the model: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        with open_session(BusOptions.from_args(args)) as session:
+            belt = SimBelt(session, args.cell, args.conveyor)
+            belt.start()
+            runtime = MachineRuntime(session, args.cell, args.machine, automaton,
+                                     conveyor_behaviours(belt, BeltConfig(speed=args.speed,
+                                                                          spawn_if_empty=not args.no_spawn)))
+            belt.on_state(lambda _s: runtime.wake())
+            runtime.start()
+            print(f"overseer conveyor: {args.machine} on cell {args.cell}, belt {args.conveyor}", flush=True)
+            try:
+                while not stop.is_set():
+                    stop.wait(0.2)
+            finally:
+                runtime.stop()
+                belt.close()
+    except Exception as exc:
+        print(f"overseer conveyor: cannot run: {exc}", file=sys.stderr)
+        return 1
+    return 0

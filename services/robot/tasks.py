@@ -1,0 +1,567 @@
+"""The legged robot's two machines of the paper, as behaviours of the machine runtime.
+
+First task (M1: Idle, Walking, Docking, Fail):
+  Idle     waits for an operator goal (`overseer deliver`), then requests 1.
+  Walking  plans from where the robot stands to the first goal (planner service), follows
+           the path with velocity commands; on arrival requests 3.  A fall, no path, or
+           no progress for `stuck_s` is reported as 0.
+  Docking  slow approach to the docking pose under the belt's end, then lowers the body;
+           requests 5.  A fall or no progress is reported as 0.
+  Fail     stands the body up again (`sim/reset_robot`; a real robot: the operator, then
+           `overseer ack`), then requests 17.
+
+Second task (M3: Idle, Walking, Stand up, Fail, Success):
+  Idle     requests 21 once the box is on the tray (the supervisor grants it right after 7).
+  Stand up raises the body with the box → requests 9; a fall or the box falling off → 4.
+  Walking  plans to the second goal on the upper floor and follows it → 11; a fall, the
+           box lost, no path, no progress → 4.
+  Success  requests 13.
+  Fail     recovers as above → 23.
+
+Both tasks drive the same physical robot; only the task whose state has work commands
+the body (Idle states never do), and the supervisor's specification keeps them apart.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from services.common import keys
+from services.common.machine import Behaviour, Context
+from services.common.protocol.machine import MachineCommand
+from services.common.protocol.planner import PlanReply, PlanRequest, Pose2
+from services.common.wire import WireError
+from services.robot.body import Body, BodyReading
+from services.robot.places import Place
+from services.robot.tracking import PoseServo, PurePursuit
+
+log = logging.getLogger("overseer.robot")
+
+STANDING = 0.34  # m: trunk above the ground when the body counts as standing (stands at 0.38)
+LYING = 0.23  # m: trunk below this counts as lowered (docked trunk 0.20)
+STILL_V, STILL_W = 0.06, 0.12  # m/s, rad/s: the body counts as at rest below these
+
+
+@dataclass
+class RobotConfig:
+    speed: float = 0.4
+    stair_speed: float = 0.25
+    dock_speed: float = 0.12
+    stuck_s: float = 12.0
+    plan_budget: float = 1.0
+    plan_attempts: int = 3
+    first_goal: tuple[float, float, float | None] | None = None
+    second_goal: tuple[float, float, float | None] | None = None
+
+
+class PlannerClient:
+    """Asks the planner service for a path, in a thread so that behaviours keep ticking."""
+
+    def __init__(self, session, cell: str):
+        self.session, self.key = session, keys.planner_plan(cell)
+
+    def plan_async(self, start: tuple[float, float, float | None], goal: tuple[float, float, float | None],
+                   budget: float) -> "PlanJob":
+        job = PlanJob()
+        req = PlanRequest(start=Pose2(x=start[0], y=start[1], yaw=start[2]),
+                          goal=Pose2(x=goal[0], y=goal[1], yaw=goal[2]), budget_s=budget)
+
+        def work():
+            try:
+                replies = list(self.session.get(self.key, payload=req.encode(), timeout=budget + 15.0))
+                for r in replies:
+                    if r.ok is not None:
+                        job.reply = PlanReply.decode(r.ok.payload)
+                        break
+                else:
+                    job.reply = PlanReply(ok=False, code="internal",
+                                          reason=f"no reply on {self.key} (is the planner service running?)")
+            except (WireError, Exception) as exc:
+                job.reply = PlanReply(ok=False, code="internal", reason=f"planner query failed: {exc}")
+            job.done.set()
+
+        threading.Thread(target=work, name="plan-query", daemon=True).start()
+        return job
+
+
+@dataclass
+class PlanJob:
+    done: threading.Event = field(default_factory=threading.Event)
+    reply: PlanReply | None = None
+
+
+@dataclass
+class Kit:
+    """What the robot's behaviours share: the body, the planner, the places, the settings."""
+
+    body: Body
+    planner: PlannerClient
+    places: dict[str, Place]
+    config: RobotConfig
+
+    def place_goal(self, name: str) -> tuple[float, float, float | None]:
+        p = self.places[name]
+        return p.x, p.y, p.yaw
+
+
+def _pose(r: BodyReading) -> dict[str, float]:
+    return {"x": round(r.x, 3), "y": round(r.y, 3), "yaw": round(r.yaw, 3)}
+
+
+def at_rest(r: BodyReading) -> bool:
+    return abs(r.vx) < STILL_V and abs(r.vy) < STILL_V and abs(r.wz) < STILL_W
+
+
+class Steady:
+    """A condition that must hold for `hold_s` of (simulation) time without a break."""
+
+    def __init__(self, hold_s: float):
+        self.hold_s, self.since = hold_s, None
+
+    def update(self, ok: bool, now: float) -> bool:
+        if not ok:
+            self.since = None
+            return False
+        if self.since is None:
+            self.since = now
+        return now - self.since >= self.hold_s
+
+
+# ------------------------------------------------------------------------------ common
+class RobotBehaviour(Behaviour):
+    def __init__(self, kit: Kit):
+        self.kit = kit
+        self.body = kit.body
+
+    def hold(self, ctx: Context) -> None:
+        self.body.stop()
+
+    def reading(self, ctx: Context) -> BodyReading | None:
+        r = self.body.reading
+        if r is None:
+            ctx.say("waiting for the body's state")
+        return r
+
+    def detail(self) -> dict[str, Any]:
+        r = self.body.reading
+        if r is None:
+            return {}
+        d = {**_pose(r), "fallen": r.fallen}
+        if r.box_on_tray is not None:
+            d["box_on_tray"] = r.box_on_tray
+        if r.floor is not None:
+            d["floor"] = r.floor
+        return d
+
+
+class Waiting(RobotBehaviour):
+    """A state with nothing to do on the body (the other task is driving it)."""
+
+    activity = "idle"
+
+    def hold(self, ctx: Context) -> None:
+        pass
+
+
+class Walk(RobotBehaviour):
+    """Plan from here to a goal and follow the path; on arrival want `arrive`, on trouble report `fail`."""
+
+    def __init__(self, kit: Kit, goal: Callable[[Context], tuple[float, float, float | None]], arrive: int,
+                 fail: int, carry_box: bool = False):
+        super().__init__(kit)
+        self.goal_of, self.arrive, self.fail, self.carry_box = goal, arrive, fail, carry_box
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        self.goal = self.goal_of(ctx)
+        self.tracker: PurePursuit | None = None
+        self.job: PlanJob | None = None
+        self.attempts = 0
+        self.retry_at = 0.0
+        self.arrived = False
+        self.best = (math.inf, ctx.now())
+        self.still = Steady(0.3)
+        self.box_lost = Steady(1.0)
+        r = self.body.reading
+        self.rising = self.body.has_posture and (self.body.posture == "lie" or (r is not None and r.mode == "lie"))
+        self.activity = f"walking to ({self.goal[0]:.2f}, {self.goal[1]:.2f})" + (" (resumed: planning again from here)"
+                                                                                  if resumed else "")
+
+    def observe(self, ctx: Context) -> None:
+        r = self.body.reading
+        if r is None:
+            return
+        if r.fallen:
+            ctx.report(self.fail, why="fell", roll=round(r.roll, 3), pitch=round(r.pitch, 3), **_pose(r))
+        elif self.box_lost.update(self.carry_box and r.box_on_tray is False, ctx.now()):
+            ctx.report(self.fail, why="box lost from the tray", **_pose(r))
+
+    def tick(self, ctx: Context):
+        r = self.reading(ctx)
+        if r is None or r.fallen:
+            return None
+        now = ctx.now()
+        if self.rising:  # get up first if the body is lowered (a restart after docking)
+            if r.height is None or r.height > STANDING:
+                self.rising = False
+            else:
+                self.body.stand()
+                ctx.say("standing up before walking")
+                return None
+        if self.arrived:
+            self.body.stop()
+            if self.still.update(at_rest(r), now):
+                return self.arrive, {"why": "arrived", **_pose(r)}
+            ctx.say("arrived; coming to rest")
+            return None
+        if self.tracker is None:
+            return self._planning(ctx, r, now)
+        cmd = self.tracker.command(r.x, r.y, r.yaw, on_stairs=r.floor == "stairs")
+        if cmd.done:
+            self.arrived = True
+            self.body.stop()
+            return None
+        self.body.drive(cmd.vx, cmd.vy, cmd.wz)
+        ctx.say(cmd.note)
+        rem = self.tracker.remaining(r.x, r.y)
+        if rem < self.best[0] - 0.15:
+            self.best = (rem, now)
+        elif now - self.best[1] > self.kit.config.stuck_s:
+            self.body.stop()
+            ctx.report(self.fail, why=f"stuck: no progress for {self.kit.config.stuck_s:.0f} s",
+                       remaining=round(rem, 2), **_pose(r))
+        return None
+
+    def _planning(self, ctx: Context, r: BodyReading, now: float):
+        self.body.stop()
+        cfg = self.kit.config
+        if self.job is None:
+            if now >= self.retry_at:
+                ctx.say("asking the planner for a path")
+                self.job = self.kit.planner.plan_async((r.x, r.y, r.yaw), self.goal, cfg.plan_budget)
+            return None
+        if not self.job.done.is_set():
+            return None
+        reply, self.job = self.job.reply, None
+        if reply is not None and reply.ok and reply.waypoints:
+            wps = [(w.x, w.y, w.z, w.yaw) for w in reply.waypoints]
+            self.tracker = PurePursuit(wps, speed=cfg.speed, stair_speed=cfg.stair_speed,
+                                       final_yaw=self.goal[2])
+            self.best = (self.tracker.remaining(r.x, r.y), now)
+            log.info("path: %d waypoints, %.2f m", len(wps), reply.length)
+            return None
+        self.attempts += 1
+        reason = reply.reason if reply is not None else "no reply"
+        log.warning("planning failed (%d/%d): %s", self.attempts, cfg.plan_attempts, reason)
+        if self.attempts >= cfg.plan_attempts:
+            ctx.report(self.fail, why=f"no path: {reason}", **_pose(r))
+        else:
+            self.retry_at = now + 1.0
+        return None
+
+    def on_exit(self, ctx: Context) -> None:
+        self.body.stop()
+
+    def detail(self) -> dict[str, Any]:
+        d = super().detail()
+        d["goal"] = [round(v, 3) if v is not None else None for v in self.goal]
+        if self.tracker is not None and self.body.reading is not None:
+            d["remaining_m"] = round(self.tracker.remaining(self.body.reading.x, self.body.reading.y), 2)
+        return d
+
+
+class Recover(RobotBehaviour):
+    """Fail: stand the body up again (software if it can, else the operator and `ack`), then want `event`."""
+
+    def __init__(self, kit: Kit, event: int):
+        super().__init__(kit)
+        self.event = event
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        self.body.stop()
+        self.tried = False
+        self.ready = False
+        self.acked = False
+        self.standing = Steady(1.0)
+        self.activity = "recovering the body"
+
+    def tick(self, ctx: Context):
+        if not self.tried:
+            self.tried = True
+            if self.body.can_recover:
+                ok, why = self.body.recover()
+                self.ready = ok
+                self.activity = why if ok else f"{why}; waiting for an operator: `overseer ack`"
+            else:
+                self.activity = ("waiting for an operator to stand the robot up and clear the cell, "
+                                 "then `overseer ack`")
+        if not (self.ready or self.acked):
+            return None
+        r = self.reading(ctx)
+        if r is None:
+            return None
+        up = not r.fallen and (r.height is None or r.height > STANDING)
+        if self.standing.update(up, ctx.now()):
+            return self.event, {"why": "recovered" if self.ready else "acknowledged by the operator", **_pose(r)}
+        ctx.say("waiting for the body to stand" if not r.fallen else "the body is still down")
+        return None
+
+    def on_command(self, ctx: Context, command: MachineCommand):
+        if command.action != "ack":
+            return None
+        self.acked = True
+        return True, f"acknowledged by {command.operator}: leaving Fail once the robot stands"
+
+
+# ------------------------------------------------------------------------------ first task
+class FirstIdle(RobotBehaviour):
+    activity = "waiting for an operator goal (`overseer deliver`)"
+
+    def hold(self, ctx: Context) -> None:
+        pass  # Idle does not drive the body (the other task may be driving it)
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        ctx.memory.pop("go", None)
+
+    def tick(self, ctx: Context):
+        if ctx.memory.get("go"):
+            goal = ctx.memory["goal"]
+            return 1, {"goal": list(goal)}
+        return None
+
+    def on_command(self, ctx: Context, command: MachineCommand):
+        if command.action not in ("deliver", "goal"):
+            return None
+        sup = ctx.supervisor
+        if sup is None:
+            return False, "the supervisor's state is not known yet"
+        if sup.mode == "halted":
+            return False, f"the supervisor is halted ({sup.reason}); an operator must run `overseer supervisor reset`"
+        if command.action == "deliver" and 1 not in sup.enabled.get(ctx.machine, []):
+            return False, (f"the cell is not ready to start a delivery: supervisor state {sup.state} "
+                           f"({describe_machines(sup)}); a delivery starts in supervisor state 0 "
+                           "(every machine Idle, nothing pending)")
+        g = command.goal
+        goal = (g.x, g.y, g.yaw) if g is not None else (self.kit.config.first_goal or self.kit.place_goal("first_goal"))
+        ctx.memory["goal"] = goal
+        if command.action == "goal":
+            return True, f"first goal set to ({goal[0]:.2f}, {goal[1]:.2f})"
+        ctx.memory["go"] = True
+        return True, f"delivery started: walking to the first goal ({goal[0]:.2f}, {goal[1]:.2f}) once 1 is granted"
+
+
+def describe_machines(sup) -> str:
+    return ", ".join(f"{m} {n}" for m, n in sup.machine_states.items())
+
+
+def first_goal_of(kit: Kit, ctx: Context) -> tuple[float, float, float | None]:
+    goal = ctx.memory.get("goal")
+    if goal is not None:
+        return tuple(goal)
+    recalled = recall_goal(ctx, event=1)
+    if recalled is not None:
+        return recalled
+    return kit.config.first_goal or kit.place_goal("first_goal")
+
+
+def recall_goal(ctx: Context, event: int) -> tuple[float, float, float | None] | None:
+    """The goal this machine sent with `event` (from the supervisor's log): a restart keeps it."""
+    sup = ctx.supervisor
+    if sup is None:
+        return None
+    try:
+        entries = ctx.runtime.client.log(since=max(0, sup.seq - 200), limit=200)
+    except Exception:
+        return None
+    for e in reversed(entries):
+        if e.machine == ctx.machine and e.event == event and e.data and isinstance(e.data.get("goal"), list):
+            g = e.data["goal"]
+            if len(g) == 3:
+                return float(g[0]), float(g[1]), (None if g[2] is None else float(g[2]))
+    return None
+
+
+class Dock(RobotBehaviour):
+    """Slow approach to the docking pose, then lower the body; want 5.  Fall/no progress → 0."""
+
+    def __init__(self, kit: Kit, timeout_s: float = 60.0):
+        super().__init__(kit)
+        self.timeout_s = timeout_s
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        d = self.kit.places["dock"]
+        self.servo = PoseServo(d.x, d.y, d.yaw, speed=self.kit.config.dock_speed)
+        self.phase = "approach"
+        self.t0 = ctx.now()
+        self.still = Steady(0.5)
+        self.low = Steady(0.5)
+        r = self.body.reading
+        if resumed and r is not None and r.mode == "lie":
+            ex, ey, eyaw = self.servo.error(r.x, r.y, r.yaw)
+            if math.hypot(ex, ey) < 0.08:
+                self.phase = "lower"  # restarted while lowering at the dock: finish lowering
+        self.activity = "docking: slow approach to the belt's end"
+
+    def observe(self, ctx: Context) -> None:
+        r = self.body.reading
+        if r is not None and r.fallen:
+            ctx.report(0, why="fell while docking", **_pose(r))
+
+    def tick(self, ctx: Context):
+        r = self.reading(ctx)
+        if r is None or r.fallen:
+            return None
+        now = ctx.now()
+        if self.phase == "approach":
+            cmd = self.servo.command(r.x, r.y, r.yaw)
+            ex, ey, eyaw = self.servo.error(r.x, r.y, r.yaw)
+            close = math.hypot(ex, ey) < 0.06 and abs(eyaw) < 0.08
+            if cmd.done or (close and now - self.t0 > 0.5 * self.timeout_s):
+                self.body.stop()
+                self.phase = "settle"
+                return None
+            if now - self.t0 > self.timeout_s:
+                self.body.stop()
+                ctx.report(0, why=f"docking: not in the pose after {self.timeout_s:.0f} s", **_pose(r))
+                return None
+            self.body.drive(cmd.vx, cmd.vy, cmd.wz)
+            ctx.say(f"docking: {cmd.note}")
+            return None
+        if self.phase == "settle":
+            self.body.stop()
+            if self.still.update(at_rest(r), now):
+                if not self.body.has_posture:
+                    return 5, {"why": "in the docking pose (this body cannot lower itself)", **_pose(r)}
+                self.phase = "lower"
+            ctx.say("docking: coming to rest in the pose")
+            return None
+        self.body.lie()
+        ctx.say("docking: lowering the body under the belt's end")
+        low = r.height is not None and r.height < LYING and abs(r.vx) < STILL_V
+        if self.low.update(low, now):
+            return 5, {"why": "docked", "tray_z": None if r.tray_z is None else round(r.tray_z, 3), **_pose(r)}
+        return None
+
+    def hold(self, ctx: Context) -> None:
+        self.body.stop()  # keeps a lowered body lowered
+
+
+def first_task_behaviours(kit: Kit) -> dict[str, Callable[[], Behaviour]]:
+    return {
+        "Idle": lambda: FirstIdle(kit),
+        "Walking": lambda: _WalkFirst(kit),
+        "Docking": lambda: Dock(kit),
+        "Fail": lambda: Recover(kit, 17),
+    }
+
+
+class _WalkFirst(Walk):
+    def __init__(self, kit: Kit):
+        super().__init__(kit, lambda ctx: first_goal_of(kit, ctx), arrive=3, fail=0)
+
+
+# ------------------------------------------------------------------------------ second task
+class SecondIdle(RobotBehaviour):
+    """Want 21 once the box is on the tray (a body without a box sensor: when 21 is enabled)."""
+
+    activity = "waiting for the box on the tray"
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        self.loaded = Steady(0.5)
+
+    def tick(self, ctx: Context):
+        r = self.body.reading
+        if r is None:
+            return None
+        if r.box_on_tray is None:
+            return 21 if 21 in ctx.enabled() else None
+        if self.loaded.update(bool(r.box_on_tray) and not r.fallen, ctx.now()):
+            return 21, {"why": "box on the tray"}
+        return None
+
+    def hold(self, ctx: Context) -> None:
+        pass  # the robot may be docked and driven by nobody: do not touch it
+
+    def on_command(self, ctx: Context, command: MachineCommand):
+        return set_second_goal(self.kit, ctx, command)
+
+
+def set_second_goal(kit: Kit, ctx: Context, command: MachineCommand):
+    if command.action not in ("deliver", "goal"):
+        return None
+    g = command.goal
+    goal = (g.x, g.y, g.yaw) if g is not None else (kit.config.second_goal or kit.place_goal("second_goal"))
+    ctx.memory["goal"] = goal
+    return True, f"second goal set to ({goal[0]:.2f}, {goal[1]:.2f})"
+
+
+def second_goal_of(kit: Kit, ctx: Context) -> tuple[float, float, float | None]:
+    goal = ctx.memory.get("goal")
+    return tuple(goal) if goal is not None else (kit.config.second_goal or kit.place_goal("second_goal"))
+
+
+class StandUp(RobotBehaviour):
+    """Raise the body with the box; want 9.  A fall or the box falling off → 4."""
+
+    activity = "standing up with the box"
+
+    def on_enter(self, ctx: Context, resumed: bool) -> None:
+        self.up = Steady(0.5)
+        self.box_lost = Steady(1.0)
+        self.body.stand()
+
+    def observe(self, ctx: Context) -> None:
+        r = self.body.reading
+        if r is None:
+            return
+        if r.fallen:
+            ctx.report(4, why="fell while standing up", **_pose(r))
+        elif self.box_lost.update(r.box_on_tray is False, ctx.now()):
+            ctx.report(4, why="the box fell off while standing up", **_pose(r))
+
+    def tick(self, ctx: Context):
+        r = self.reading(ctx)
+        if r is None or r.fallen:
+            return None
+        self.body.stand()
+        if not self.body.has_posture:
+            return 9, {"why": "this body has no posture command"}
+        if self.up.update(r.height is not None and r.height > STANDING, ctx.now()):
+            return 9, {"why": "standing with the box", "height": round(r.height, 3)}
+        return None
+
+    def on_command(self, ctx: Context, command: MachineCommand):
+        return set_second_goal(self.kit, ctx, command)
+
+
+class Succeed(RobotBehaviour):
+    activity = "at the second goal"
+
+    def tick(self, ctx: Context):
+        self.body.stop()
+        r = self.body.reading
+        return 13, ({"why": "delivered", **_pose(r)} if r is not None else {"why": "delivered"})
+
+
+class _WalkSecond(Walk):
+    def __init__(self, kit: Kit):
+        super().__init__(kit, lambda ctx: second_goal_of(kit, ctx), arrive=11, fail=4, carry_box=True)
+
+    def tick(self, ctx: Context):
+        r = self.body.reading
+        if r is not None and r.box_on_tray is None:
+            self.carry_box = False  # a body without a box sensor
+        return super().tick(ctx)
+
+
+def second_task_behaviours(kit: Kit) -> dict[str, Callable[[], Behaviour]]:
+    return {
+        "Idle": lambda: SecondIdle(kit),
+        "Stand up": lambda: StandUp(kit),
+        "Walking": lambda: _WalkSecond(kit),
+        "Success": lambda: Succeed(kit),
+        "Fail": lambda: Recover(kit, 23),
+    }

@@ -1,0 +1,126 @@
+"""The ROS 2 body adapter: CDR messages, key expressions, and the first task driving a stand-in ROS 2 robot.
+
+The stand-in (services/robot/ros2_standin.py) is a separate process that speaks only CDR
+(rosbags) on rmw_zenoh or zenoh-bridge-ros2dds keys and integrates Twist into Odometry;
+in rmw_zenoh format it drops samples without rmw_zenoh's attachment, as rmw_zenoh does.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+
+from services.robot.body_ros2 import (Attachment, Ros2Body, Ros2Options, decode_odometry, encode_twist,
+                                      qualified_topic, topic_key, type_hash)
+from tests.test_machines import REPO, Cell
+
+#: REP-2016 type hashes as published by ROS 2 Jazzy (ros2 topic info -v)
+TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
+STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+
+
+def test_key_expressions_of_both_formats():
+    assert type_hash("geometry_msgs/msg/Twist") == TWIST_HASH
+    assert type_hash("std_msgs/msg/String") == STRING_HASH
+    assert topic_key("cmd_vel", "geometry_msgs/msg/Twist") == f"0/cmd_vel/geometry_msgs::msg::dds_::Twist_/{TWIST_HASH}"
+    assert topic_key("chatter", "std_msgs/msg/String", namespace="/robot1", domain=2) == \
+        f"2/robot1/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    assert topic_key("odom", "nav_msgs/msg/Odometry", fmt="bridge", namespace="robot1") == "robot1/odom"
+    assert topic_key("/abs/odom", "nav_msgs/msg/Odometry", fmt="bridge", namespace="ignored") == "abs/odom"
+    assert topic_key("cmd_vel", "geometry_msgs/msg/Twist", distro="humble").endswith("/TypeHashNotSupported")
+    assert Ros2Options(namespace="/r1").odom_key() == "0/r1/odom/nav_msgs::msg::dds_::Odometry_/*"
+    for bad in (dict(format="dds"), dict(namespace="/a b"), dict(distro="noetic"), dict(cmd_topic="")):
+        with pytest.raises(ValueError):
+            Ros2Options(**bad)
+    with pytest.raises(ValueError):
+        qualified_topic("cmd-vel")
+
+
+def test_twist_is_plain_cdr_and_the_attachment_is_rmw_zenohs():
+    raw = encode_twist(0.5, -0.25, 1.0)
+    # CDR little-endian encapsulation header, then six float64: linear x y z, angular x y z
+    assert raw[:4] == b"\x00\x01\x00\x00" and len(raw) == 4 + 6 * 8
+    assert struct.unpack("<6d", raw[4:]) == (0.5, -0.25, 0.0, 0.0, 0.0, 1.0)
+    att = Attachment(gid=bytes(range(16)))
+    a1, a2 = att.next(), att.next()
+    assert len(a1) == 33 and a1[16] == 16 and a1[17:] == bytes(range(16))
+    seq1, stamp1, gid = Attachment.parse(a1)
+    seq2, stamp2, _ = Attachment.parse(a2)
+    assert (seq1, seq2) == (1, 2) and stamp2 >= stamp1 and abs(stamp1 / 1e9 - time.time()) < 5
+    with pytest.raises(ValueError):
+        Attachment.parse(b"\x01\x02")
+
+
+@pytest.mark.parametrize("fmt", ["rmw_zenoh", "bridge"])
+def test_the_body_drives_a_standin_robot_and_reads_its_odometry(router, tmp_path, fmt):
+    ns = "/robot7"
+    proc = subprocess.Popen([sys.executable, "-m", "services.robot.ros2_standin", "--connect", router.endpoint,
+                             "--format", fmt, "--namespace", ns, "--start=1,2,0", "--rate", "2"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with router.session() as s:
+            body = Ros2Body(s, Ros2Options(format=fmt, namespace=ns))
+            body.start()
+            r0 = body.wait_reading(10)
+            assert r0 is not None and abs(r0.x - 1) < 1e-6 and abs(r0.y - 2) < 1e-6 and not r0.fallen
+            assert r0.box_on_tray is None and r0.height is None  # odometry says nothing of these
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.5:  # 3 s of the stand-in's time at 0.4 m/s
+                body.drive(0.4, 0.0, 0.0)
+                time.sleep(0.05)
+            body.stop()
+            time.sleep(0.5)
+            r1 = body.reading
+            body.close()
+        assert r1.x - 1 > 0.8 and abs(r1.y - 2) < 0.05 and abs(r1.vx) < 0.05, r1
+        assert r1.t > r0.t
+    finally:
+        proc.terminate()
+        out = proc.communicate(timeout=10)[0]
+    assert "0 dropped" in out, out
+
+
+def test_the_first_task_completes_with_a_standin_ros2_robot(router, tmp_path):
+    """Supervisor, planner and the first task (--body ros2) against the stand-in: Idle -1-> Walking
+    -3-> Docking -5-> Idle, the robot driven only by CDR Twists on rmw_zenoh keys."""
+    ns = "/robot1"
+    with router.session() as session:
+        c = Cell(router, session, tmp_path)
+        standin = subprocess.Popen([sys.executable, "-m", "services.robot.ros2_standin", "--connect", router.endpoint,
+                                    "--namespace", ns, "--start=-3,-1.5,0", "--rate", "3"],
+                                   cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        odom = []
+        opts = Ros2Options(namespace=ns)
+        sub = session.declare_subscriber(opts.odom_key(), lambda smp: odom.append(decode_odometry(smp.payload.to_bytes())))
+        try:
+            c.supervisor(tmp_path / "j.sqlite")
+            c.planner()
+            c.robot("first", "--body", "ros2", "--ros-namespace", ns)
+            out = subprocess.run([sys.executable, "-m", "services.cli", "deliver", "--cell", "paper",
+                                  "--connect", router.endpoint], cwd=REPO, capture_output=True, text=True)
+            # the second task is not running: deliver refuses and says which service is missing
+            assert out.returncode == 1 and "second_task is not running" in out.stderr, out
+            # so the operator gives the first task its goal directly
+            from services.common.protocol.machine import MachineCommand
+            from services.robot.operator import command
+            reply = command(session, "paper", "first_task", MachineCommand(action="deliver"), 5)
+            assert reply.accepted, reply.reason
+            assert c.wait(lambda: c.events()[:3] == [1, 3, 5], 90, every=0.5), c.logs()
+            assert c.wait(lambda: c.status.get("first_task") and c.status["first_task"].state_name == "Idle", 10)
+            last = odom[-1].pose.pose.position
+            assert math.hypot(last.x - 0.64, last.y + 4.5) < 0.1, (last.x, last.y)  # at the dock
+            entries = [e for e in c.client.log() if e.machine == "first_task"]
+            assert entries[1].data["why"] == "arrived" and math.hypot(entries[1].data["x"] - 0.64,
+                                                                    entries[1].data["y"] + 3.6) < 0.2
+        finally:
+            sub.undeclare()
+            c.close()
+            standin.terminate()
+            text = standin.communicate(timeout=10)[0]
+    assert "0 dropped" in text and " Twists taken" in text, text
+    assert int(text.split(" Twists taken")[0].rsplit(" ", 1)[-1]) > 50
