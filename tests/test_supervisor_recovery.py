@@ -215,3 +215,87 @@ def test_submit_and_state_commands(router, tmp_path):
             sup.close()
     down = _run_cli("state", "--connect", router.endpoint, "--timeout", "1")
     assert down.returncode == 1 and "no reply from the supervisor" in down.stderr
+
+
+def test_kill_9_during_group_commits_of_pipelined_machines(router, tmp_path):
+    """Three machines keep 8 submissions each in flight (so decisions are group-committed)
+    when the supervisor is SIGKILLed.  Afterwards: every acknowledged decision is in the
+    journal, each (machine, seq) at most once, and resending the unacknowledged ones
+    completes the run without applying anything twice."""
+    import sqlite3 as _sqlite3
+    from collections import deque
+
+    from services.common import keys
+    from services.common.protocol.supervisor import Decision, EventSubmission
+
+    events = {"station1": (101, 103), "station2": (105, 107), "station3": (109, 111)}
+
+    def payload(m, seq):
+        return EventSubmission(seq=seq, event=events[m][(seq - 1) % 2], kind="request").encode()
+
+    journal = tmp_path / "line.sqlite"
+    extra = ["--rate-limit", "0"]
+    acked: dict[tuple[str, int], int] = {}
+    sent = {m: 0 for m in events}
+    with router.session() as session:
+        sup = SupervisorProcess(router.endpoint, journal, cell="line", model="bench_line", extra=extra)
+        try:
+            sup.wait_ready(session)
+            queriers = {m: session.declare_querier(keys.supervisor_event("line", m), timeout=1.0)
+                        for m in events}
+            inflight = {m: deque() for m in events}
+            killer = threading.Timer(random.Random(9).uniform(0.3, 0.6), sup.kill)
+            killer.start()
+            alive = True
+            while alive:
+                for m, q in queriers.items():
+                    while len(inflight[m]) < 8:
+                        sent[m] += 1
+                        inflight[m].append((sent[m], q.get(payload=payload(m, sent[m]))))
+                    seq, h = inflight[m].popleft()
+                    try:
+                        reply = h.recv()
+                    except Exception:
+                        reply = None
+                    if reply is None or reply.ok is None:
+                        alive = False
+                        inflight[m].appendleft((seq, None))
+                        continue
+                    d = Decision.decode(reply.ok.payload)
+                    assert d.accepted, d.reason
+                    acked[(m, seq)] = d.supervisor_seq
+            killer.join()
+            for q in queriers.values():
+                q.undeclare()
+        finally:
+            sup.close()
+        assert sup.proc.returncode == -9 and len(acked) > 50
+
+        sup = SupervisorProcess(router.endpoint, journal, cell="line", model="bench_line", extra=extra)
+        client = SupervisorClient(session, "line", timeout=5)
+        try:
+            sup.wait_ready(session)
+            last = client.state().seqs
+            for (m, seq), sseq in acked.items():
+                assert seq <= last[m], f"acknowledged {m} seq {seq} lost (journal ends at {last[m]})"
+            # the last recorded seq of each machine, resent, returns its original decision
+            db = _sqlite3.connect(f"file:{journal}?mode=ro", uri=True)
+            rows = db.execute("SELECT seq, machine, mseq FROM journal ORDER BY seq").fetchall()
+            db.close()
+            where = {(m, s): sseq for sseq, m, s in rows}
+            assert len(where) == len(rows), "a (machine, seq) was applied twice"
+            assert all(where[k] == v for k, v in acked.items())
+            for m in events:
+                if last[m]:
+                    again = client.submit_raw(m, payload(m, last[m]))
+                    assert again.accepted and again.supervisor_seq == where[(m, last[m])]
+                # finish: resend everything that was sent but not recorded, in order
+                for seq in range(last[m] + 1, sent[m] + 1):
+                    assert client.submit_raw(m, payload(m, seq)).accepted
+            st = client.state()
+            assert {m: st.seqs[m] for m in events} == sent
+            assert st.seq == sum(sent.values())
+            assert {m: st.machines[m] for m in events} == {m: sent[m] % 2 for m in events}
+        finally:
+            client.close()
+            sup.close()

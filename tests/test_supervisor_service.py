@@ -286,13 +286,16 @@ def _unchanged(cell, before):
     (msgpack.packb({"seq": 1, "event": 1, "kind": "request", "data": {"x": "a" * MAX_PAYLOAD}}),
      "bad_payload", "payload too large"),
 ])
-def test_bad_payloads_are_refused_precisely(cell, payload, code, reason):
+def test_bad_payloads_are_refused_precisely(cell, payload, code, reason, caplog):
     cell.walk([1])
     before = cell.client.state()
-    d = cell.client.submit_raw("first_task", payload)
+    with caplog.at_level("WARNING", logger="overseer.supervisor"):
+        d = cell.client.submit_raw("first_task", payload)
     assert not d.accepted and d.code == code and reason in d.reason, d.reason
     assert d.state == before.state and d.supervisor_seq == before.seq
     _unchanged(cell, before)
+    assert f"refused submission on overseer/{cell.name}/supervisor/event/first_task" in caplog.text
+    assert reason in caplog.text  # and logged, with the reason
 
 
 @pytest.mark.parametrize("machine, event, kind, code, reason", [
