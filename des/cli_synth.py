@@ -22,7 +22,7 @@ from pathlib import Path
 import graphviz
 
 import des
-from des.explain import Explainer
+from des.explain import Explainer, blocking_string
 from des.io_ads import write_ads
 from des.io_dot import dot_available, layout_engine, render, write_dot
 from des.io_json import write_json
@@ -155,6 +155,12 @@ def _run(args) -> int:
         prog.done(f"{len(explainer.p.pairs)} product states")
 
     out = Path(args.out) if args.out else Path("out") / cell.name
+    if spec.n_states <= EXPLAIN_LIMIT:
+        stuck = blocking_string(spec)
+        if stuck is not None:
+            print(f"note: the specification itself is blocking: after "
+                  f"{' '.join(str(s.code) for s in stuck) or 'the empty string'} it can no "
+                  f"longer reach a marked state")
     if not sup.n_states:
         print("S is EMPTY: no controllable, nonblocking behaviour satisfies the specification.")
         if explainer is not None:

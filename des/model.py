@@ -274,6 +274,11 @@ class Cell:
         """For each supervisor state, the plant state it corresponds to."""
         return self._supervisor[1]
 
+    def supervisor_machine_states(self) -> list[tuple[int, ...]]:
+        """For each supervisor state, the state of every machine (in `machines` order)."""
+        tuples = self.plant_states()
+        return [tuples[p] for p in self.supervisor_plant_states()]
+
     def nominal_run(self) -> list[int] | None:
         """Supervisor states along the nominal run (first state included), or None.
 
@@ -335,6 +340,12 @@ def load_cell(name_or_path) -> Cell:
             raise ModelError(text_arg, [Problem(
                 f"no built-in model {text_arg!r} (built-in: {', '.join(builtin_models()) or 'none'}); "
                 f"give the path of a .toml model file instead")])
+    if not path.exists() and not path.is_absolute():
+        # "models/paper.toml" or "paper.toml" from any working directory
+        for base in (MODELS_DIR.parent, MODELS_DIR):
+            if (base / path).is_file():
+                path = base / path
+                break
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -180,7 +180,7 @@ def test_overseer_synth_paper(tmp_path, capsys):
 
 
 def test_overseer_synth_explain(tmp_path, capsys):
-    assert overseer(["synth", str(PAPER), "--out", str(tmp_path), "--explain", "--quiet"]) == 0
+    assert overseer(["synth", str(PAPER), "--out", str(tmp_path), "--explain", "--quiet", "--max-draw", "0"]) == 0
     text = capsys.readouterr().out
     assert ("In supervisor state 4 (reached by 1 3 5), 21 (box is on the robot) is disabled: "
             "spec1, spec3 forbid it") in text
@@ -342,6 +342,56 @@ def test_transfer_line_explains_an_overflow(tmp_path, capsys):
     for why in whys:
         assert [s.code for s in why.string] == [12] and why.specs == ("buffer1",)
         assert sup.state_names[why.state].split(", ")[0] == "idle"
-    assert overseer(["synth", "transfer_line", "--out", str(tmp_path), "--quiet"]) == 0
+    assert overseer(["synth", "transfer_line", "--out", str(tmp_path), "--quiet",
+                     "--max-draw", "0"]) == 0
     out = capsys.readouterr().out
     assert "11 start1  then uncontrollable 12 (done1) could follow, which buffer1 forbids" in out
+
+
+# -------------------------------------------------- failing syntheses, explained
+def test_synth_explains_the_papers_contradiction(tmp_path, capsys):
+    """With 23 (not 17) after failure 0, as the paper's text says, the cell blocks:
+    the supervisor must forbid starting at all (shared/docs/paper-model.md)."""
+    path = tmp_path / "paper23.toml"
+    path.write_text(PAPER_TEXT.replace("{ after = 0, next = [17] }", "{ after = 0, next = [23] }"))
+    assert overseer(["synth", str(path), "--out", str(tmp_path / "o"), "--quiet",
+                     "--max-draw", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "supervisor S = SUPCON(G, E): (1, 0)" in out
+    assert "nominal run: not possible" in out
+    assert re.search(r"1 first goal started +then uncontrollable 0: deadlock, no marked state "
+                     r"reachable \(Fail, Idle, Idle\)", out)
+
+
+TINY = """
+name = "tiny"
+[[machines]]
+id = "m"
+states = ["a", "b"]
+marked = ["a"]
+events = [{ code = 1, name = "go" }, { code = 2, name = "break" }]
+transitions = [["a", 2, "b"], ["a", 1, "a"]]
+
+[[specs]]
+id = "nobreak"
+states = ["s0", "s1"]
+marked = ["s0"]
+transitions = [["s0", 1, "s1"]]
+alphabet = [1, 2]
+"""
+
+
+def test_synth_empty_supervisor_counterexample(tmp_path, capsys):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    code = overseer(["synth", str(path), "--out", str(tmp_path / "o"), "--quiet",
+                     "--max-draw", "0"])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "S is EMPTY" in out
+    # break (2) can happen at once and nobreak forbids it: no supervisor can prevent it
+    assert "the uncontrollable event 2 (break) can occur (forbidden by nobreak)" in out
+    assert "Counterexample: 2" in out
+    # the specification alone also blocks: after 1 it can never return to s0
+    assert "the specification itself is blocking: after 1 " in out
+    assert des.read_json(tmp_path / "o" / "supervisor.json").n_states == 0
