@@ -87,6 +87,12 @@ def test_conveyor_credentials_cannot_submit_as_first_task(secure_router, model, 
             c_conv = SupervisorClient(conv, "paper", timeout=1.5)
             c_first = SupervisorClient(first, "paper", timeout=3)
             before = wait_for_state(c_conv)  # the conveyor may read the state
+            # machines see the real supervisor's liveliness token and its state publications
+            assert len(list(first.liveliness().get(keys.alive("paper", "supervisor"), timeout=3))) == 1
+            published = []
+            sub = conv.declare_subscriber(keys.supervisor_state("paper"),
+                                          lambda smp: published.append(SupervisorState.decode(smp.payload)))
+            time.sleep(0.3)
             # as itself, the conveyor is heard (19 is simply not enabled yet)
             d = c_conv.submit("conveyor", 19, seq=1)
             assert d.code == "disabled"
@@ -97,6 +103,11 @@ def test_conveyor_credentials_cannot_submit_as_first_task(secure_router, model, 
             # the first task itself is granted
             assert c_first.submit("first_task", 1, seq=1).accepted
             assert c_conv.state().state == 1
+            deadline = time.monotonic() + 3
+            while not published and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert published and published[-1].state == 1
+            sub.undeclare()
             # the conveyor cannot reset the supervisor either; the operator can
             with pytest.raises(SupervisorUnreachable):
                 c_conv.reset("not mine")
