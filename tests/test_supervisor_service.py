@@ -415,3 +415,33 @@ def test_concurrent_submissions_share_group_commits(module_router, tmp_path):
             q.undeclare()
     finally:
         c.close()
+
+
+def test_failed_commit_stops_the_supervisor_without_replying(module_router, model, tmp_path):
+    """Fail-safe: if the journal cannot commit (disk full, I/O error), the machine gets no
+    grant (no reply), the service stops, and a restart shows nothing was applied."""
+    from services.supervisor.client import SupervisorUnreachable
+    path = tmp_path / "j.sqlite"
+    c = Cell(module_router, model, path, rate_limit=0)
+    try:
+        c.client.timeout = 1.0
+        assert c.submit(1).accepted
+        real_append = c.service.journal.append
+
+        def broken(records, snapshot=None):
+            raise OSError(28, "No space left on device")
+
+        c.service.journal.append = broken
+        with pytest.raises(SupervisorUnreachable, match="no reply"):
+            c.submit(3)
+        assert c.service.stopped.wait(5) and isinstance(c.service.fatal, OSError)
+        c.service.journal.append = real_append
+    finally:
+        c.close()
+    c = Cell(module_router, model, path, name=c.name, rate_limit=0)
+    try:
+        st = c.client.state()
+        assert st.seq == 1 and st.state == 1  # event 3 was never applied
+        assert c.submit(3, seq=2).accepted  # and can be asked again
+    finally:
+        c.close()

@@ -138,6 +138,7 @@ class Journal:
         try:
             self._db = self._connect()
             self._db.execute("PRAGMA wal_autocheckpoint=0")  # checkpoints run in the background
+            self._db.execute("PRAGMA journal_size_limit=67108864")  # a reset WAL shrinks back to 64 MiB
             self._db.executescript(_SCHEMA)
             self._check_meta()
             try:
