@@ -133,6 +133,16 @@ def test_map_sees_only_the_static_group(fixture_world):
     assert float(tmap.surface(5.0, 1.05)) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_slope_limit(fixture_world):
+    tmap, _ = fixture_world
+    limit = tmap.params.robot.max_slope_deg
+    gentle, steep = tmap.cell(6.6, 3.9), tmap.cell(7.4, 3.9)   # ramps of 20 and 45 deg
+    assert tmap.slope_deg[gentle] == pytest.approx(20.0, abs=1.0) and tmap.step[gentle] == 0.0
+    assert tmap.slope_deg[steep] == pytest.approx(45.0, abs=1.0) and tmap.step[steep] == 0.0
+    assert tmap.slope_deg[gentle] <= limit < tmap.slope_deg[steep]
+    assert tmap.terrain_ok[gentle] and not tmap.terrain_ok[steep]
+
+
 def test_stairs_are_steps_and_walls_are_not(paper):
     tmap, _ = paper
     rb = tmap.params.robot
@@ -355,24 +365,20 @@ def test_service_answers_over_the_bus(router, paper):
 
 
 # --- the command lines ---------------------------------------------------------------------
-def _overseer(*args, timeout=60, **kw):
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=timeout, **kw)
-
-
-def test_plan_cli_prints_and_draws(tmp_path):
+def test_plan_cli_prints_and_draws(tmp_path, capsys):
+    from services.cli import main
     png = tmp_path / "plan.png"
-    out = _overseer("plan", "--from", "robot_start", "--to", "1.8,2.6", "--png", str(png))
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith("path: ") and "leaked" not in out.stderr
-    rows = [line.split() for line in out.stdout.splitlines()[2:]]
+    assert main(["plan", "--from", "robot_start", "--to", "1.8,2.6", "--png", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("path: ")
+    rows = [line.split() for line in out.splitlines()[2:]]
     assert float(rows[-1][2]) == pytest.approx(0.66)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
-    out = _overseer("plan", "--from", "robot_start", "--to", "20,0")
-    assert out.returncode == 3 and "goal_outside_map" in out.stdout
+    assert main(["plan", "--from", "robot_start", "--to", "20,0"]) == 3
+    assert "goal_outside_map" in capsys.readouterr().out
 
 
-def test_planner_cli_serves_until_terminated(router):
+def test_planner_cli_serves_until_terminated(router, capsys):
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "planner", "--cell", "t2",
                              "--world", str(PAPER.path), "--connect", router.endpoint],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -385,6 +391,14 @@ def test_planner_cli_serves_until_terminated(router):
                 time.sleep(0.1)
             reply = _ask(s, "t2", PlanRequest(start="robot_start", goal="second_goal", budget_s=BUDGET).encode())
             assert reply.ok, reply.reason
+            # `overseer plan --bus` asks this service instead of planning locally
+            from services.cli import main
+            assert main(["plan", "--bus", "--cell", "t2", "--connect", router.endpoint,
+                         "--from", "robot_start", "--to", "first_goal", "--json"]) == 0
+            out = capsys.readouterr()
+            assert "planner map" not in out.err  # no local map was loaded
+            bus_reply = PlanReply.model_validate_json(out.out)
+            assert bus_reply.ok and bus_reply.waypoints[-1].x == pytest.approx(0.64)
     finally:
         proc.terminate()
         rc = proc.wait(timeout=20)

@@ -78,13 +78,14 @@ class Planner:
 
     def __init__(self, tmap: TraversabilityMap, *, waypoint_spacing: float = 0.2,
                  good_enough: float = 1.05, yaw_weight: float = 0.3, slice_s: float = 0.05,
-                 simplify_s: float = 0.05):
+                 simplify_s: float = 0.05, samples_per_batch: int = 0):
         self.map = tmap
         self.spacing = waypoint_spacing
         self.good_enough = good_enough
         self.yaw_weight = yaw_weight
         self.slice_s = slice_s
         self.simplify_s = simplify_s
+        self.samples_per_batch = samples_per_batch
         self.labels = reference.components(tmap)
         self.graph = reference.GridGraph(tmap)
         self._free = tmap.free
@@ -283,6 +284,8 @@ class Planner:
         obj = ob.PathLengthOptimizationObjective(si)
         pdef.setOptimizationObjective(obj)
         planner = og.BITstar(si)
+        if self.samples_per_batch:
+            planner.setSamplesPerBatch(self.samples_per_batch)
         planner.setProblemDefinition(pdef)
         planner.setup()
 
