@@ -88,7 +88,10 @@ def test_conveyor_credentials_cannot_submit_as_first_task(secure_router, model, 
             c_first = SupervisorClient(first, "paper", timeout=3)
             before = wait_for_state(c_conv)  # the conveyor may read the state
             # machines see the real supervisor's liveliness token and its state publications
-            assert len(list(first.liveliness().get(keys.alive("paper", "supervisor"), timeout=3))) == 1
+            deadline = time.monotonic() + 10
+            while len(list(first.liveliness().get(keys.alive("paper", "supervisor"), timeout=2))) != 1:
+                assert time.monotonic() < deadline, "the supervisor's liveliness token is not visible"
+                time.sleep(0.1)
             published = []
             sub = conv.declare_subscriber(keys.supervisor_state("paper"),
                                           lambda smp: published.append(SupervisorState.decode(smp.payload)))
@@ -145,8 +148,10 @@ def test_only_the_supervisor_may_serve_supervisor_keys(secure_router, tmp_path):
     # while a legitimate service's token on its own name is fine
     with as_user(secure_router, "conveyor") as conv, as_user(secure_router, "first_task") as first:
         token = conv.liveliness().declare_token(keys.alive(cell, "conveyor"))
-        time.sleep(0.5)
-        assert len(list(first.liveliness().get(keys.alive(cell, "conveyor"), timeout=2))) == 1
+        deadline = time.monotonic() + 10
+        while not list(first.liveliness().get(keys.alive(cell, "conveyor"), timeout=2)):
+            assert time.monotonic() < deadline, "the conveyor's own liveliness token never showed"
+            time.sleep(0.1)
         token.undeclare()
 
 

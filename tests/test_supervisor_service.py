@@ -211,7 +211,10 @@ def test_state_is_published_after_each_commit_and_log_per_event(cell):
             got.set()
 
     sub_log = s.declare_subscriber(keys.supervisor_log(cell.name), on_log)
-    time.sleep(0.3)
+    deadline = time.monotonic() + 10  # until the supervisor's publishers know the subscribers
+    while not (cell.service._pub_log.matching_status and cell.service._pub_state.matching_status):
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
     cell.walk([1, 3, 5])
     assert got.wait(5)
     time.sleep(0.2)
@@ -324,7 +327,7 @@ def test_wildcard_key_is_not_a_machine(cell):
 
 
 def test_flood_from_one_machine_is_rate_limited(module_router, model, tmp_path):
-    c = Cell(module_router, model, tmp_path / "j.sqlite", rate_limit=20, burst=10)
+    c = Cell(module_router, model, tmp_path / "j.sqlite", rate_limit=2, burst=10)
     try:
         before = c.client.state()
         codes = [c.client.submit("conveyor", 19, "request", seq=i + 1).code for i in range(60)]
@@ -332,7 +335,7 @@ def test_flood_from_one_machine_is_rate_limited(module_router, model, tmp_path):
         assert set(codes) == {"disabled", "rate_limited"} or set(codes) == {"not_possible", "rate_limited"}
         assert codes[:10].count("rate_limited") == 0  # the burst passes
         d = c.client.submit("conveyor", 19, "request", seq=1000)
-        assert d.code == "rate_limited" and "rate limited: conveyor exceeded 20 submissions/s" in d.reason
+        assert d.code == "rate_limited" and "rate limited: conveyor exceeded 2 submissions/s, bursts of 10" in d.reason
         _unchanged(c, before)
         # other machines are not affected by the conveyor's flood
         assert c.client.submit("first_task", 1, "request", seq=1).accepted
