@@ -163,6 +163,11 @@ def test_stairs_are_steps_and_walls_are_not(paper):
     assert tmap.free_any_yaw()[tmap.cell(-2.0, 3.5)]
     # the belt is an obstacle, and no footprint fits where the box is spawned
     assert not tmap.free_any_yaw()[tmap.cell(-1.31, -4.5)]
+    # its flat frame top (0.225 m) is not a floor_* geom: not walkable, although flat
+    assert float(tmap.surface(-1.31, -4.5)) == pytest.approx(0.225, abs=1e-6)
+    assert tmap.slope_deg[tmap.cell(-1.31, -4.5)] == 0.0 and not tmap.terrain_ok[tmap.cell(-1.31, -4.5)]
+    # ... as are the wall tops
+    assert not tmap.terrain_ok[tmap.cell(0.0, -5.05)]
 
 
 def test_footprint_grid_depends_on_yaw(paper):

@@ -25,6 +25,9 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MJCF world file (default: models/worlds/<cell>.xml)")
     parser.add_argument("--static-group", type=int, default=None,
                         help="geom group of the static building (default: 0, as the world files document)")
+    parser.add_argument("--walkable-prefix", default=None,
+                        help="only static geoms named PREFIX* can be stood on (default: floor_ for a cell's "
+                             "world, none for --world: height and slope alone; '' = any geom)")
     parser.add_argument("--no-cache", action="store_true", help="rebuild the map instead of using the cache")
 
 
@@ -35,7 +38,9 @@ def world_spec(args: argparse.Namespace):
     cell = getattr(args, "cell", None) or "paper"
     spec = world_for_cell(cell) if args.world is None else WorldSpec(Path(args.world), STATIC_GROUP)
     if args.static_group is not None:
-        spec = WorldSpec(spec.path, args.static_group)
+        spec = WorldSpec(spec.path, args.static_group, spec.walkable_prefix)
+    if args.walkable_prefix is not None:
+        spec = WorldSpec(spec.path, spec.static_group, args.walkable_prefix or None)
     return spec
 
 

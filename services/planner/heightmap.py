@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-MAP_FORMAT = 4  # bump when the map's meaning or the cache layout changes
+MAP_FORMAT = 5  # bump when the map's meaning or the cache layout changes
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,10 @@ class WorldSpec:
 
     path: Path
     static_group: int = 0
+    #: if set, only geoms whose name starts with it can be stood on (the project's worlds
+    #: name their walkable surfaces floor_*); any other static geom is an obstacle whatever
+    #: its height (a low belt frame, a table).  None: judge by height and slope alone.
+    walkable_prefix: str | None = None
 
 
 class MapError(ValueError):
@@ -159,7 +163,7 @@ def _params_dict(params: MapParams) -> dict:
 _FILE_ATTR = re.compile(rb'<include\s+[^>]*file\s*=\s*"([^"]+)"')
 
 
-def world_hash(path: Path, params: MapParams, static_group: int) -> str:
+def world_hash(path: Path, params: MapParams, static_group: int, walkable_prefix: str | None = None) -> str:
     """sha256 of the world file, the files it <include>s (recursively), the parameters."""
     h = hashlib.sha256()
     seen: set[Path] = set()
@@ -175,7 +179,8 @@ def world_hash(path: Path, params: MapParams, static_group: int) -> str:
             add(p.parent / inc.decode())
 
     add(Path(path))
-    h.update(json.dumps({"params": _params_dict(params), "group": static_group, "format": MAP_FORMAT},
+    h.update(json.dumps({"params": _params_dict(params), "group": static_group, "walkable": walkable_prefix,
+                         "format": MAP_FORMAT},
                         sort_keys=True).encode())
     return h.hexdigest()
 
@@ -206,7 +211,7 @@ def load_or_build(world: WorldSpec, params: MapParams | None = None, *, use_cach
     path = Path(world.path)
     if not path.is_file():
         raise MapError(f"world file not found: {path}")
-    digest = world_hash(path, params, world.static_group)
+    digest = world_hash(path, params, world.static_group, world.walkable_prefix)
     cached = None
     if use_cache:
         cached = cache_dir() / f"map-{digest[:24]}.npz"
@@ -253,11 +258,15 @@ def build(world: WorldSpec, params: MapParams | None = None, *, digest: str = ""
     nx = int(np.ceil((hi[0] + params.border - x0) / res))
     ny = int(np.ceil((hi[1] + params.border - y0) / res))
     say(f"ray casting {nx}x{ny} cells at {res} m, geom group {world.static_group}")
-    height = _cast_heights(model, data, world.static_group, x0, y0, nx, ny, res, top=hi[2] + 1.0)
+    height, geomid = _cast_heights(model, data, world.static_group, x0, y0, nx, ny, res, top=hi[2] + 1.0)
 
     step, slope = _steps_and_slopes(height, res, params.step_threshold())
     rb = params.robot
     terrain_ok = np.isfinite(height) & (step <= rb.climb) & (slope <= rb.max_slope_deg)
+    if world.walkable_prefix is not None:
+        walkable = np.array([(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
+                             .startswith(world.walkable_prefix) for g in range(model.ngeom)] + [False])
+        terrain_ok &= walkable[geomid]  # geomid -1 (no hit) indexes the trailing False
     say(f"footprint dilation over {params.yaw_bins} yaw bins")
     free = _footprint_free(terrain_ok, res, params)
     sites = {}
@@ -294,7 +303,7 @@ def _static_extent(model, data, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def _cast_heights(model, data, group: int, x0, y0, nx, ny, res, top: float) -> np.ndarray:
-    """Surface height per cell with one mj_multiRay call.
+    """Surface height and the geom hit (-1: none) per cell with one mj_multiRay call.
 
     mj_multiRay shoots rays from one point, so the point is put FAR above the map centre
     (1e4 m): the rays are vertical to within 1e-3 rad and a hit lands < 2 mm off the cell
@@ -321,7 +330,8 @@ def _cast_heights(model, data, group: int, x0, y0, nx, ny, res, top: float) -> n
                        None, n, 2 * far + top + 100.0)
     z = origin[2] + dist * vec[:, 2]
     z[dist < 0] = np.nan
-    return z.reshape(ny, nx)
+    geomid[dist < 0] = -1
+    return z.reshape(ny, nx), geomid.reshape(ny, nx)
 
 
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]

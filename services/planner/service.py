@@ -24,13 +24,17 @@ from services.planner.ompl_planner import Planner
 log = logging.getLogger("overseer.planner")
 
 REPO = Path(__file__).resolve().parents[2]
-#: geom group of the static building in the project's world files (their header says so)
+#: geom group of the static building in the project's world files, and the name prefix of
+#: their walkable surfaces (models/worlds/*.xml say so in their header)
 STATIC_GROUP = 0
+WALKABLE_PREFIX = "floor_"
 
 
 def world_for_cell(cell: str) -> WorldSpec:
-    """The world file of a cell: models/worlds/<cell>.xml, static building in group 0."""
-    return WorldSpec(REPO / "models" / "worlds" / f"{keys.segment(cell, 'cell')}.xml", STATIC_GROUP)
+    """The world file of a cell: models/worlds/<cell>.xml, static building in group 0,
+    walkable surfaces named floor_*."""
+    return WorldSpec(REPO / "models" / "worlds" / f"{keys.segment(cell, 'cell')}.xml", STATIC_GROUP,
+                     WALKABLE_PREFIX)
 
 
 def resolve(end: Pose2 | str, tmap: TraversabilityMap, what: str) -> tuple[float, float, float | None]:
