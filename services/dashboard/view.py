@@ -1,0 +1,498 @@
+"""What the dashboard knows about its cell, kept current from the bus.
+
+`CellView` owns the dashboard's one Zenoh session.  It opens it in a background thread
+and keeps retrying while the router is down (the page then says "unreachable" instead
+of the server failing), subscribes to everything the page shows, polls what is only
+queryable (the supervisor's state as a reachability check, the physics snapshot), and
+turns it all into one JSON-able `view()` plus a numbered event log.  Every part of the
+view says where it comes from and when it was last heard, so a stale value is never
+shown as live.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import zenoh
+
+from des.model import Cell
+from services.common import keys
+from services.common.protocol.machine import MachineCommand, MachineCommandReply, MachineStatus
+from services.common.protocol.physics import BodyState, SimClock, SnapshotRequest
+from services.common.protocol.planner import PlanReply, PlanRequest, Pose2
+from services.common.protocol.supervisor import LogEntry, LogPage, SupervisorState
+from services.common.session import BusOptions
+from services.common.wire import WireError, to_bytes
+
+log = logging.getLogger("overseer.dashboard")
+
+#: services whose liveliness the page shows (others that appear are shown too)
+SERVICES = ("supervisor", "physics", "planner", "first_task", "conveyor", "second_task")
+LOG_KEEP = 500
+STATUS_STALE_S = 5.0  # machines publish at least once a second
+
+
+class Unavailable(RuntimeError):
+    """The bus or the service that would answer is not reachable; str() says which."""
+
+
+@dataclass
+class Snapshot:
+    png: bytes
+    wall: float
+    sim_t: float | None
+
+
+class CellView:
+    """The live picture of one cell, fed by one Zenoh session (opened and re-opened here)."""
+
+    def __init__(self, cell: Cell, cell_name: str, options: BusOptions, *, snapshot_every: float = 2.0,
+                 state_every: float = 1.0, timeout: float = 2.0, robot: str = "robot",
+                 snapshot_size: tuple[int, int] = (800, 500)):
+        self.model = cell
+        self.cell = cell_name
+        self.options = options
+        self.snapshot_every = snapshot_every
+        self.state_every = state_every
+        self.timeout = timeout
+        self.robot = robot
+        self.snapshot_size = snapshot_size
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._session: zenoh.Session | None = None
+        self._decls: list[Any] = []
+        self.version = 0  # bumped on every change the page should see
+        # bus
+        self.bus = "connecting"
+        self.bus_error = ""
+        # supervisor
+        self.sup: SupervisorState | None = None
+        self.sup_heard = 0.0
+        self.sup_reachable = False
+        self.sup_error = "not asked yet"
+        # machines, services, world
+        self.status: dict[str, dict] = {}
+        self.status_heard: dict[str, float] = {}
+        self.alive: set[str] = set()
+        self.clock: dict | None = None
+        self.clock_heard = 0.0
+        self.body: dict | None = None
+        self.body_heard = 0.0
+        self.snapshot: Snapshot | None = None
+        self.snapshot_error = "no snapshot yet"
+        self.plan: dict | None = None
+        self._planned_for: tuple | None = None
+        # log
+        self.entries: deque[dict] = deque(maxlen=LOG_KEEP)
+        self._next_id = 1
+        self._journal_seen = 0  # highest supervisor_seq in the log
+        self._last_waiting: dict[str, str] = {}
+        self.listeners: list[Callable[[], None]] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "CellView":
+        self._thread = threading.Thread(target=self._run, name="dashboard-bus", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        self._close_session()
+
+    def _changed(self) -> None:
+        with self._lock:
+            self.version += 1
+        for fn in list(self.listeners):
+            try:
+                fn()
+            except Exception:  # a listener must never break the bus callbacks
+                log.exception("listener failed")
+
+    def _run(self) -> None:
+        next_state = 0.0
+        snapshots = threading.Thread(target=self._run_snapshots, name="dashboard-snapshots", daemon=True)
+        snapshots.start()
+        while not self._stop.is_set():
+            if self._session is None:
+                if not self._open():
+                    self._stop.wait(2.0)
+                    continue
+                next_state = 0.0
+            now = time.monotonic()
+            if now >= next_state:
+                next_state = now + self.state_every
+                self._poll_state()
+            self._maybe_plan()
+            self._stop.wait(0.1)
+        snapshots.join(timeout=12)
+
+    def _run_snapshots(self) -> None:
+        """Rendering takes the physics service a while: its own thread, so state polls never wait."""
+        while not self._stop.is_set():
+            if self._session is not None:
+                self._poll_snapshot()
+            self._stop.wait(self.snapshot_every)
+
+    def _open(self) -> bool:
+        try:
+            session = zenoh.open(self.options.config())
+        except Exception as exc:
+            with self._lock:
+                changed = self.bus != "unreachable" or self.bus_error != str(exc)
+                self.bus, self.bus_error = "unreachable", f"cannot reach the router at {', '.join(self.options.connect)}: {exc}"
+                self.sup_reachable = False
+                self.sup_error = "the bus is unreachable"
+            if changed:
+                self._changed()
+            return False
+        self._session = session
+        c = self.cell
+        try:
+            self._decls = [
+                session.declare_subscriber(keys.supervisor_state(c), self._on_state),
+                session.declare_subscriber(keys.supervisor_log(c), self._on_log),
+                session.declare_subscriber(keys.machine_status(c), self._on_status),
+                session.declare_subscriber(keys.sim_clock(c), self._on_clock),
+                session.declare_subscriber(keys.body_state(c, self.robot), self._on_body),
+                session.liveliness().declare_subscriber(keys.alive(c), self._on_alive, history=True),
+                session.liveliness().declare_token(keys.alive(c, "dashboard")),
+            ]
+        except Exception as exc:
+            log.error("cannot declare the dashboard's subscriptions: %s", exc)
+            self._close_session()
+            return False
+        with self._lock:
+            self.bus, self.bus_error = "ok", ""
+        log.info("connected to %s", ", ".join(self.options.connect))
+        self._changed()
+        return True
+
+    def _close_session(self) -> None:
+        s, self._session = self._session, None
+        for d in self._decls:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        self._decls = []
+        if s is not None:
+            try:
+                s.close()
+            except Exception:
+                pass
+
+    # ------------------------------------------------------------------ bus callbacks
+    def _on_state(self, sample) -> None:
+        try:
+            st = SupervisorState.decode(sample.payload)
+        except WireError as exc:
+            log.warning("undecodable supervisor state: %s", exc)
+            return
+        self._take_state(st)
+
+    def _take_state(self, st: SupervisorState) -> None:
+        with self._lock:
+            if self.sup is not None and st.seq < self.sup.seq and st.model == self.sup.model:
+                return  # an older publication overtaken by a query reply
+            first = self.sup is None
+            self.sup, self.sup_heard = st, time.time()
+            self.sup_reachable, self.sup_error = True, ""
+        if first or st.seq > self._journal_seen:
+            self._backfill(st.seq)
+        self._changed()
+
+    def _on_log(self, sample) -> None:
+        try:
+            e = LogEntry.decode(sample.payload)
+        except WireError as exc:
+            log.warning("undecodable log entry: %s", exc)
+            return
+        if e.supervisor_seq > self._journal_seen + 1:
+            self._backfill(e.supervisor_seq - 1)
+        self._add_journal(e)
+        self._changed()
+
+    def _add_journal(self, e: LogEntry) -> None:
+        with self._lock:
+            if e.supervisor_seq <= self._journal_seen:
+                return
+            self._journal_seen = e.supervisor_seq
+            data = e.data or {}
+            # machines stamp `t` with simulation time only while `sim/clock` is published
+            # (monotonic seconds otherwise, meaningless here)
+            sim_ok = self.clock is not None and time.time() - self.clock_heard < 3.0
+            sim_t = data.get("t") if sim_ok and isinstance(data.get("t"), (int, float)) else None
+            self._append({"kind": e.kind, "machine": e.machine, "event": e.event, "name": e.name,
+                          "supervisor_seq": e.supervisor_seq, "state": e.state, "mode": e.mode,
+                          "wall": e.at, "sim_t": sim_t, "reason": str(data.get("why", "")) if data else ""})
+
+    def _backfill(self, upto: int) -> None:
+        """Read the journal entries the log subscription missed (start-up, a gap)."""
+        s = self._session
+        if s is None:
+            return
+        since = max(self._journal_seen, upto - 200) if self._journal_seen == 0 else self._journal_seen
+        try:
+            replies = s.get(f"{keys.supervisor_log(self.cell)}?since={since};limit=200", timeout=self.timeout)
+            for r in replies:
+                if r.ok is not None:
+                    page = LogPage.decode(r.ok.payload)
+                    for e in page.entries:
+                        if e.supervisor_seq <= upto:
+                            self._add_journal(e)
+                    break
+        except Exception as exc:
+            log.warning("log backfill failed: %s", exc)
+
+    def _on_status(self, sample) -> None:
+        try:
+            st = MachineStatus.decode(sample.payload)
+        except WireError:
+            return
+        m = keys.last_segment(str(sample.key_expr).rsplit("/status", 1)[0])
+        d = st.model_dump(mode="json")
+        with self._lock:
+            old = self.status.get(m)
+            self.status[m] = d
+            self.status_heard[m] = time.time()
+            waiting = st.waiting if st.waiting.startswith("denied") else ""
+            if waiting and waiting != self._last_waiting.get(m):
+                name = self.model.event_label(st.wanted) if st.wanted is not None else ""
+                self._append({"kind": "denied", "machine": m, "event": st.wanted, "name": name,
+                              "reason": waiting, "wall": time.time(), "sim_t": st.t, "source": "machine status"})
+            self._last_waiting[m] = waiting
+        if old is None or _status_sig(old) != _status_sig(d):
+            self._changed()
+
+    def _on_clock(self, sample) -> None:
+        try:
+            c = SimClock.decode(sample.payload)
+        except WireError:
+            return
+        with self._lock:
+            self.clock, self.clock_heard = {"t": c.t, "rate": c.rate}, time.time()
+        # the clock ticks fast; the page picks it up with the next change or heartbeat
+
+    def _on_body(self, sample) -> None:
+        try:
+            b = BodyState.decode(sample.payload)
+        except WireError:
+            return
+        with self._lock:
+            self.body, self.body_heard = b.model_dump(mode="json"), time.time()
+
+    def _on_alive(self, sample) -> None:
+        name = keys.last_segment(str(sample.key_expr))
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+        self._changed()
+
+    # ------------------------------------------------------------------ polling
+    def _poll_state(self) -> None:
+        s = self._session
+        if s is None:
+            return
+        try:
+            replies = list(s.get(keys.supervisor_state(self.cell), timeout=self.timeout))
+        except Exception as exc:
+            replies, err = [], str(exc)
+        else:
+            err = "no reply to the state query (is the supervisor running?)"
+        for r in replies:
+            if r.ok is not None:
+                try:
+                    self._take_state(SupervisorState.decode(r.ok.payload))
+                    return
+                except WireError as exc:
+                    err = f"unreadable state: {exc}"
+            else:
+                err = to_bytes(r.err.payload).decode(errors="replace")
+        with self._lock:
+            changed = self.sup_reachable or self.sup_error != err
+            self.sup_reachable, self.sup_error = False, err
+        if changed:
+            self._changed()
+
+    def _poll_snapshot(self) -> None:
+        s = self._session
+        if s is None:
+            return
+        if "physics" not in self.alive:
+            with self._lock:
+                self.snapshot_error = "the physics service is not running"
+            return
+        w, h = self.snapshot_size
+        try:
+            replies = list(s.get(keys.sim_query(self.cell, "snapshot"),
+                                 payload=SnapshotRequest(width=w, height=h).encode(), timeout=10.0))
+        except Exception as exc:
+            replies, err = [], f"snapshot query failed: {exc}"
+        else:
+            err = "no reply to the snapshot query"
+        for r in replies:
+            if r.ok is not None:
+                png = to_bytes(r.ok.payload)
+                if png.startswith(b"\x89PNG"):
+                    with self._lock:
+                        t = self.clock["t"] if self.clock else None
+                        self.snapshot, self.snapshot_error = Snapshot(png, time.time(), t), ""
+                    self._changed()
+                    return
+                err = "the snapshot reply is not a PNG"
+            else:
+                err = "physics refused the snapshot: " + to_bytes(r.err.payload).decode(errors="replace")[:300]
+        with self._lock:
+            self.snapshot_error = err
+
+    def _maybe_plan(self) -> None:
+        """Ask the planner for the path of a walk that just began (machines do not publish theirs)."""
+        with self._lock:
+            walk = None
+            for m, st in self.status.items():
+                goal = st.get("detail", {}).get("goal")
+                if st.get("state_name") == "Walking" and goal and len(goal) >= 2:
+                    walk = (m, st["since"], tuple(goal))
+            body = dict(self.body) if self.body else None
+        if walk is None or walk == self._planned_for or "planner" not in self.alive:
+            return
+        start = body or {}
+        m_status = self.status.get(walk[0], {}).get("detail", {})
+        sx, sy, syaw = (start.get("x", m_status.get("x")), start.get("y", m_status.get("y")),
+                        start.get("yaw", m_status.get("yaw")))
+        if sx is None or sy is None:
+            return
+        self._planned_for = walk
+        goal = walk[2]
+        req = PlanRequest(start=Pose2(x=sx, y=sy, yaw=syaw), goal=Pose2(x=goal[0], y=goal[1],
+                          yaw=goal[2] if len(goal) > 2 else None), budget_s=1.0)
+        threading.Thread(target=self._plan, args=(walk, req), name="dashboard-plan", daemon=True).start()
+
+    def _plan(self, walk, req: PlanRequest) -> None:
+        s = self._session
+        if s is None:
+            return
+        out = {"machine": walk[0], "goal": list(walk[2]), "start": [req.start.x, req.start.y],
+               "wall": time.time(), "ok": False, "waypoints": [], "reason": "no reply from the planner"}
+        try:
+            for r in s.get(keys.planner_plan(self.cell), payload=req.encode(), timeout=10.0):
+                raw = r.ok.payload if r.ok is not None else r.err.payload
+                rep = PlanReply.decode(raw)
+                out.update(ok=rep.ok, reason=rep.reason, length=rep.length,
+                           waypoints=[[round(w.x, 3), round(w.y, 3)] for w in rep.waypoints])
+                break
+        except Exception as exc:
+            out["reason"] = f"plan query failed: {exc}"
+        with self._lock:
+            self.plan = out
+        self._changed()
+
+    # ------------------------------------------------------------------ log
+    def _append(self, entry: dict) -> None:
+        with self._lock:
+            entry = {"id": self._next_id, "machine": "", "event": None, "name": "", "reason": "",
+                     "sim_t": None, **entry}
+            if entry.get("sim_t") is None and self.clock is not None and entry["kind"] not in ("event", "halt", "reset"):
+                entry["sim_t"] = self.clock["t"]
+            self._next_id += 1
+            self.entries.append(entry)
+
+    def note(self, kind: str, machine: str, name: str, reason: str = "", event: int | None = None) -> None:
+        """A log line of the dashboard's own (an operator action and its answer)."""
+        self._append({"kind": kind, "machine": machine, "name": name, "reason": reason, "event": event,
+                      "wall": time.time()})
+        self._changed()
+
+    def log_since(self, after: int) -> list[dict]:
+        with self._lock:
+            return [e for e in self.entries if e["id"] > after]
+
+    # ------------------------------------------------------------------ the view
+    def services(self) -> dict[str, bool]:
+        with self._lock:
+            names = list(SERVICES) + sorted(self.alive - set(SERVICES))
+            return {n: n in self.alive for n in names}
+
+    def view(self) -> dict[str, Any]:
+        """Everything the page shows (except the log and pictures), as plain JSON."""
+        from services.dashboard.actions import availability
+
+        now = time.time()
+        with self._lock:
+            sup = self.sup.model_dump(mode="json") if self.sup is not None else None
+            machines = {}
+            for m in self.model.machines:
+                st = self.status.get(m)
+                heard = self.status_heard.get(m)
+                machines[m] = {
+                    "state": sup["machines"].get(m) if sup else None,
+                    "state_name": sup["machine_states"].get(m) if sup else None,
+                    "enabled": sup["enabled"].get(m, []) if sup else [],
+                    "alive": m in self.alive,
+                    "status": st,
+                    "status_age": round(now - heard, 1) if heard else None,
+                    "status_stale": heard is None or now - heard > STATUS_STALE_S,
+                }
+            out = {
+                "cell": self.cell,
+                "model": self.model.name,
+                "title": self.model.title,
+                "now": now,
+                "version": self.version,
+                "bus": {"state": self.bus, "error": self.bus_error, "connect": self.options.connect},
+                "supervisor": {"reachable": self.sup_reachable, "error": self.sup_error,
+                               "state": sup, "heard_age": round(now - self.sup_heard, 1) if self.sup_heard else None},
+                "machines": machines,
+                "services": self.services(),
+                "clock": self.clock if self.clock and now - self.clock_heard < 3 else None,
+                "body": self.body if self.body and now - self.body_heard < 3 else None,
+                "snapshot": ({"wall": self.snapshot.wall, "sim_t": self.snapshot.sim_t,
+                              "age": round(now - self.snapshot.wall, 1)} if self.snapshot else None),
+                "snapshot_error": self.snapshot_error,
+                "plan": self.plan,
+                "log_last": self._next_id - 1,
+            }
+        out["actions"] = availability(self, out)
+        return out
+
+    # ------------------------------------------------------------------ commands
+    def command(self, machine: str, cmd: MachineCommand, timeout: float = 5.0) -> MachineCommandReply:
+        """Send an operator command to a machine; raises Unavailable when nobody answers."""
+        s = self._session
+        if s is None:
+            raise Unavailable(f"the bus is unreachable: {self.bus_error}")
+        key = keys.machine_command(self.cell, machine)
+        errors = []
+        for r in s.get(key, payload=cmd.encode(), timeout=timeout):
+            if r.ok is not None:
+                try:
+                    return MachineCommandReply.decode(r.ok.payload)
+                except WireError as exc:
+                    raise Unavailable(f"{machine} sent an unreadable reply: {exc}") from None
+            errors.append(to_bytes(r.err.payload).decode(errors="replace"))
+        if errors:
+            raise Unavailable(f"{machine} answered with an error: {'; '.join(errors)}")
+        raise Unavailable(f"{machine} does not answer on {key}: is its service running?")
+
+    def fresh_state(self) -> SupervisorState:
+        """The supervisor's state right now (a query, not the cached publication)."""
+        self._poll_state()
+        with self._lock:
+            if not self.sup_reachable or self.sup is None:
+                raise Unavailable(f"the supervisor does not answer: {self.sup_error}")
+            return self.sup
+
+
+def _status_sig(d: dict) -> tuple:
+    return (d.get("state"), d.get("link"), d.get("wanted"), d.get("waiting"), d.get("activity"),
+            tuple(d.get("pending_reports") or ()))
