@@ -183,6 +183,31 @@ def journal_count(path: str) -> int:
         db.close()
 
 
+def draw_cdf(path: str, raw: list[float], grant: list[float], note: str) -> None:
+    """Latency CDFs of the raw query and of a durable grant, log time axis."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for xs, label in ((raw, "raw Zenoh query (no work)"), (grant, "request -> decision (journaled, fsync)")):
+        s = sorted(xs)
+        ax.plot(s, [(i + 1) / len(s) for i in range(len(s))], label=f"{label}: p50 {pct(xs, 50):.2f} ms, "
+                f"p99 {pct(xs, 99):.2f} ms")
+    ax.axvline(2.0, color="grey", linestyle=":", label="p99 target 2 ms")
+    ax.set_xscale("log")
+    from matplotlib.ticker import FormatStrFormatter
+    ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(FormatStrFormatter("%g"))
+    ax.set_xlabel("latency (ms)")
+    ax.set_ylabel("fraction of requests")
+    ax.set_title(f"overseer supervisor grant latency; {note}", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="overseer bench grant", description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=2000, help="latency samples (grants and raw queries each)")
@@ -191,6 +216,7 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=int, default=32, help="requests in flight per machine")
     ap.add_argument("--dir", default=None, help="where the journals go (default: a temporary folder)")
     ap.add_argument("--out", default=None, help="write all latency samples (ms) as JSON here")
+    ap.add_argument("--svg", default=None, help="draw the latency distributions (CDF) into this file (.svg or .png)")
     ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "SECONDS"), help=argparse.SUPPRESS)
     ap.add_argument("--machine", nargs=6, metavar=("ENDPOINT", "CELL", "ID", "SECONDS", "WINDOW", "START"),
                     help=argparse.SUPPRESS)
@@ -355,6 +381,9 @@ def main(argv=None) -> int:
             print(f"  {o['machine']} not accepted: {o['reasons']}")
     if args.out:
         Path(args.out).write_text(json.dumps({**results, "throughput": outs}))
+    if args.svg:
+        draw_cdf(args.svg, raw, grant, f"{rate:,.0f} decisions/s sustained ({len(machines)} machines)")
+        print(f"  wrote {args.svg}")
     return 0 if ok_durable else 1
 
 
