@@ -315,7 +315,8 @@ class Planner:
             plen = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(poses, poses[1:]))
             if plen < best_len:
                 best, best_len = poses, plen
-            if ref_len > 0 and best_len <= self.good_enough * ref_len:
+            # the reference joins cell centres: allow it two cells of discretisation
+            if ref is not None and best_len <= self.good_enough * ref_len + 2 * m.resolution:
                 break
         if best is None:
             raise PlanFailure("timeout", f"no path found within the budget of {budget_s:.3g} s")

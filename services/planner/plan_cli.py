@@ -66,6 +66,19 @@ def _over_bus(args, request):
     raise RuntimeError(f"no reply on {keys.planner_plan(args.cell)} (is `overseer planner` running?)")
 
 
+def _print(args, reply) -> None:
+    if args.json:
+        print(json.dumps(reply.model_dump(mode="json"), indent=1))
+    elif reply.ok:
+        print(f"path: {len(reply.waypoints)} waypoints, {reply.length:.2f} m, planned in {reply.plan_s:.3f} s")
+        print(f"{'x':>8} {'y':>8} {'z':>6} {'yaw':>7}")
+        for w in reply.waypoints:
+            print(f"{w.x:8.3f} {w.y:8.3f} {w.z:6.3f} {w.yaw:7.3f}")
+    else:
+        print(f"no path: {reply.reason}")
+    sys.stdout.flush()
+
+
 def run(args: argparse.Namespace) -> int:
     from services.common.protocol.planner import PlanRequest
     from services.planner.heightmap import MapError
@@ -96,15 +109,10 @@ def run(args: argparse.Namespace) -> int:
     except (MapError, RuntimeError) as exc:
         print(f"overseer plan: {exc}", file=sys.stderr)
         return 1
-    if args.json:
-        print(json.dumps(reply.model_dump(mode="json"), indent=1))
-    elif reply.ok:
-        print(f"path: {len(reply.waypoints)} waypoints, {reply.length:.2f} m, planned in {reply.plan_s:.3f} s")
-        print(f"{'x':>8} {'y':>8} {'z':>6} {'yaw':>7}")
-        for w in reply.waypoints:
-            print(f"{w.x:8.3f} {w.y:8.3f} {w.z:6.3f} {w.yaw:7.3f}")
-    else:
-        print(f"no path: {reply.reason}")
+    try:
+        _print(args, reply)
+    except BrokenPipeError:  # `overseer plan ... | head`
+        sys.stdout = None
     if args.png and tmap is not None:
         from services.planner import reference
         from services.planner.draw import draw
