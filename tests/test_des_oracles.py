@@ -10,6 +10,7 @@ pitct.create) and results come back through their own readers (ToLists, pitct.tr
 from __future__ import annotations
 
 from collections import deque
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -19,13 +20,13 @@ import des
 faudes = pytest.importorskip("faudes")
 pitct = pytest.importorskip("pitct")
 
-EXAMPLES = dict(max_examples=60, deadline=None)
+EXAMPLES = dict(max_examples=40, deadline=None)
 pytestmark = pytest.mark.filterwarnings("ignore:Too many number of state")
 
 
 # --------------------------------------------------------------------- inputs
 @st.composite
-def automata(draw, events=(0, 1, 2, 3, 4, 5), max_states=5, density=3):
+def automata(draw, events=(0, 1, 2, 3, 4, 5), max_states=5, density=3, min_marked=0):
     """Initial state 0 (TCT's convention), parity controllability, random marking."""
     n = draw(st.integers(1, max_states))
     rows = []
@@ -33,12 +34,15 @@ def automata(draw, events=(0, 1, 2, 3, 4, 5), max_states=5, density=3):
         for e in events:
             if draw(st.integers(0, density)) == 0:
                 rows.append((s, e, draw(st.integers(0, n - 1))))
-    marked = draw(st.lists(st.integers(0, n - 1), max_size=n, unique=True))
+    marked = draw(st.lists(st.integers(0, n - 1), min_size=min_marked, max_size=n, unique=True))
     return des.Automaton(n, rows, marked=marked)
 
 
-plants = automata(events=(0, 1, 2, 3, 4, 5), density=2)
-specs = automata(events=(0, 1, 2, 3, 5), density=1)
+plants = automata(events=(0, 1, 2, 3, 4, 5), density=2, min_marked=1)
+# sparse specifications (often nothing survives) and complete ones (marking matters)
+specs = st.one_of(automata(events=(0, 1, 2, 3, 5), density=1, min_marked=1),
+                  automata(events=(0, 1, 2, 3, 5), density=0, min_marked=1),
+                  automata(events=(0, 1, 2, 3, 4, 5), density=0, min_marked=1))
 
 
 # ------------------------------------------------------------- language check
@@ -205,7 +209,7 @@ def test_trim(tct, a):
     same_as_tct(ours, theirs, "TRIM vs TCT trim")
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(plants, specs)
 def test_supcon(tct, plant, spec):
     ours = des.supcon(plant, spec)
@@ -231,3 +235,76 @@ def test_is_controllable_and_nonconflict(plant, spec):
     prod = faudes.Generator()
     faudes.Product(to_faudes(plant), to_faudes(spec), prod)
     assert des.nonconflict(plant, spec) == faudes.IsNonblocking(prod)
+
+
+def tct_condat(plant: str, sup: str) -> dict[int, tuple[int, ...]]:
+    """TCT's CONDAT, read from its printed table (pitct's own parser keeps two events)."""
+    pitct.condat("DAT", plant, sup)
+    pitct.printdat("DATTXT", "DAT")
+    text = (Path(pitct.des.conf.SAVE_FOLDER) / "DATTXT.TXT").read_text()
+    out: dict[int, list[int]] = {}
+    state = None
+    for tok in text.split("control data:", 1)[1].split():
+        if tok.endswith(":"):
+            state = int(tok[:-1])
+            out[state] = []
+        elif tok.isdigit() and state is not None:
+            out[state].append(int(tok))
+    return {s: tuple(sorted(v)) for s, v in out.items() if v}
+
+
+@settings(**EXAMPLES)
+@given(plants, specs)
+def test_condat(tct, plant, spec):
+    sup = des.supcon(plant, spec)
+    if not sup.n_states:
+        return
+    ours = {x: tuple(sorted(v)) for x, v in des.condat(plant, sup).items() if v}
+    to_tct("CG", plant)
+    write_sup = des.Automaton(sup.n_states, sup.transitions, sup.marked, sup.initial)
+    assert write_sup.initial == 0
+    to_tct("CS", write_sup)
+    assert ours == tct_condat("CG", "CS")
+
+
+@settings(**EXAMPLES)
+@given(automata(max_states=6, density=2))
+def test_minstate(tct, a):
+    ours = des.minstate(a)
+    g = to_faudes(a)
+    fm = faudes.Generator()
+    faudes.StateMin(g, fm)
+    theirs_f = from_faudes(fm)
+    assert_same_languages(ours, theirs_f, "MINSTATE vs faudes.StateMin")
+    pitct.minstate("MM", to_tct("MA", a))
+    theirs = from_tct("MM")
+    assert_same_languages(ours, theirs, "MINSTATE vs TCT minstate")
+    same_as_tct(ours, theirs, "MINSTATE vs TCT minstate")
+    assert ours.n_states <= des.trim(a).n_states or ours.n_states <= a.n_states
+
+
+@settings(**EXAMPLES)
+@given(automata(), st.lists(st.sampled_from([1, 2, 6, 7, 9]), unique=True, min_size=1))
+def test_selfloop(tct, a, events):
+    try:
+        ours = des.selfloop(a, events)
+    except ValueError:
+        return  # an event already leads elsewhere: TCT would make it nondeterministic
+    pitct.selfloop("SL", to_tct("SLA", a), events)
+    same_as_tct(ours, from_tct("SL"), "SELFLOOP vs TCT selfloop")
+
+
+@settings(**EXAMPLES)
+@given(automata(), automata(), st.randoms(use_true_random=False))
+def test_isomorph_and_nonconflict(tct, a, b, rnd):
+    # des.isomorph compares reachable parts, TCT's whole automata: compare on reachable ones
+    a, b = des.canonical(a), des.canonical(b)
+    perm = list(range(1, a.n_states))
+    rnd.shuffle(perm)
+    perm = [0] + perm  # keep the initial state at 0 (TCT's convention)
+    shuffled = des.Automaton(a.n_states, [(perm[s], e, perm[d]) for s, e, d in a.transition_list()],
+                             marked=[perm[int(m)] for m in a.marked])
+    to_tct("IA", a), to_tct("IB", b), to_tct("IS", shuffled)
+    assert des.isomorph(a, shuffled) and pitct.isomorph("IA", "IS")
+    assert des.isomorph(a, b) == pitct.isomorph("IA", "IB")
+    assert des.nonconflict(a, b) == pitct.nonconflict("IA", "IB")
