@@ -179,6 +179,11 @@ def ack(view: "CellView", machine: str | None = None, operator: str = "dashboard
         targets = [machine]
     if not targets:
         return _noted(view, "ack", Outcome(409, ack_refusal(view, sup, view.services())))
+    alive = view.services()
+    down = [m for m in targets if not alive.get(m)]
+    if down:
+        return _noted(view, "ack", Outcome(503, f"{', '.join(down)} in {FAIL}, but not running "
+                                                "(no liveliness token): start its service first"))
     replies: dict[str, dict] = {}
     refused = []
     for m in targets:

@@ -19,7 +19,6 @@ from des.model import Cell
 
 _NODE = re.compile(r"^(\s*)(\d+) \[(.*)\];$")
 _EDGE = re.compile(r"^(\s*)(\d+) -> (\d+) \[label=\"(\d+)[^\"]*\"(.*)\];$")
-_SVG_HEAD = re.compile(r"<\?xml.*?\?>\s*<!DOCTYPE.*?>\s*", re.S)
 _SVG_SIZE = re.compile(r'<svg width="[^"]*" height="[^"]*"')
 
 
@@ -70,7 +69,7 @@ def svg_of(a: Automaton, prefix: str) -> str:
         raise RuntimeError("Graphviz's `dot` is not installed (apt-get install graphviz)")
     engine = layout_engine(a)
     data = graphviz.Source(addressable_dot(a, prefix), engine=engine).pipe(format="svg").decode("utf-8")
-    data = _SVG_HEAD.sub("", data, count=1).strip()
+    data = data[data.index("<svg"):].strip()  # no XML prolog or comments: inlined into the page
     # the page sizes the drawing (the viewBox keeps its proportions)
     return _SVG_SIZE.sub('<svg class="automaton" preserveAspectRatio="xMidYMid meet"', data, count=1)
 

@@ -375,7 +375,7 @@ class CellView:
         self._planned_for = walk
         goal = walk[2]
         req = PlanRequest(start=Pose2(x=sx, y=sy, yaw=syaw), goal=Pose2(x=goal[0], y=goal[1],
-                          yaw=goal[2] if len(goal) > 2 else None), budget_s=1.0)
+                          yaw=goal[2] if len(goal) > 2 else None), budget_s=2.0)
         threading.Thread(target=self._plan, args=(walk, req), name="dashboard-plan", daemon=True).start()
 
     def _plan(self, walk, req: PlanRequest) -> None:
@@ -384,15 +384,18 @@ class CellView:
             return
         out = {"machine": walk[0], "goal": list(walk[2]), "start": [req.start.x, req.start.y],
                "wall": time.time(), "ok": False, "waypoints": [], "reason": "no reply from the planner"}
-        try:
-            for r in s.get(keys.planner_plan(self.cell), payload=req.encode(), timeout=10.0):
-                raw = r.ok.payload if r.ok is not None else r.err.payload
-                rep = PlanReply.decode(raw)
-                out.update(ok=rep.ok, reason=rep.reason, length=rep.length,
-                           waypoints=[[round(w.x, 3), round(w.y, 3)] for w in rep.waypoints])
+        for _attempt in range(3):  # sampling-based: a hard walk may need another try
+            try:
+                for r in s.get(keys.planner_plan(self.cell), payload=req.encode(), timeout=15.0):
+                    raw = r.ok.payload if r.ok is not None else r.err.payload
+                    rep = PlanReply.decode(raw)
+                    out.update(ok=rep.ok, reason=rep.reason, length=rep.length,
+                               waypoints=[[round(w.x, 3), round(w.y, 3)] for w in rep.waypoints])
+                    break
+            except Exception as exc:
+                out["reason"] = f"plan query failed: {exc}"
+            if out["ok"] or not str(out["reason"]).startswith(("timeout", "busy")) or self._stop.is_set():
                 break
-        except Exception as exc:
-            out["reason"] = f"plan query failed: {exc}"
         with self._lock:
             self.plan = out
         self._changed()
