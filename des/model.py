@@ -279,6 +279,24 @@ class Cell:
         tuples = self.plant_states()
         return [tuples[p] for p in self.supervisor_plant_states()]
 
+    @cached_property
+    def _explainer(self):
+        from des.explain import Explainer
+
+        sup = self.supervisor()
+        return Explainer(self.plant(), self.spec(), specs=self.specs,
+                         supervisor=sup if sup.n_states else None)
+
+    def explainer(self):
+        """A `des.explain.Explainer` of this cell's synthesis (built once, pure Python:
+        meant for cells whose G x E has at most a few hundred thousand states)."""
+        return self._explainer
+
+    def why(self, state: int, event: int):
+        """Why the supervisor disables controllable `event` in supervisor `state`
+        (a `des.explain.Explanation`; ValueError if it is not disabled there)."""
+        return self._explainer.why(state, event)
+
     def nominal_run(self) -> list[int] | None:
         """Supervisor states along the nominal run (first state included), or None.
 

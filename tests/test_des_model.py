@@ -395,3 +395,12 @@ def test_synth_empty_supervisor_counterexample(tmp_path, capsys):
     # the specification alone also blocks: after 1 it can never return to s0
     assert "the specification itself is blocking: after 1 " in out
     assert des.read_json(tmp_path / "o" / "supervisor.json").n_states == 0
+
+
+def test_cell_why(cell):
+    why = cell.why(4, 21)
+    assert why.kind == "spec" and why.specs == ("spec1", "spec3")
+    assert str(why).startswith("In supervisor state 4 (reached by 1 3 5), 21 (box is on the robot)")
+    assert cell.explainer() is cell.explainer()
+    with pytest.raises(ValueError):
+        cell.why(4, 19)  # allowed there
