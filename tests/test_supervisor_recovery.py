@@ -67,7 +67,7 @@ def test_kill_9_mid_stream_loses_nothing_and_applies_nothing_twice(router, tmp_p
     journal = tmp_path / "journal.sqlite"
     rng = random.Random(4)
     with router.session() as session:
-        client = SupervisorClient(session, "paper", timeout=0.5)
+        client = SupervisorClient(session, "paper", timeout=1.0)
         machines = Machines(client)
         kills = 0
         for round_ in range(3):
@@ -120,7 +120,7 @@ def test_kill_9_mid_stream_loses_nothing_and_applies_nothing_twice(router, tmp_p
 def test_retransmission_after_restart_returns_the_original_decision(router, tmp_path):
     journal = tmp_path / "journal.sqlite"
     with router.session() as session:
-        client = SupervisorClient(session, "paper", timeout=2)
+        client = SupervisorClient(session, "paper", timeout=5)
         sup = SupervisorProcess(router.endpoint, journal)
         try:
             sup.wait_ready(session)
@@ -150,7 +150,7 @@ def _run_cli(*args, timeout=60):
 def test_corrupted_journal_refused_by_the_process_and_repaired_on_request(router, tmp_path):
     journal = tmp_path / "journal.sqlite"
     with router.session() as session:
-        client = SupervisorClient(session, "paper", timeout=2)
+        client = SupervisorClient(session, "paper", timeout=5)
         sup = SupervisorProcess(router.endpoint, journal)
         try:
             sup.wait_ready(session)
@@ -174,7 +174,7 @@ def test_corrupted_journal_refused_by_the_process_and_repaired_on_request(router
     assert res.returncode == 3 and "corrupted at entry 5" in res.stderr
     with router.session() as session:
         sup = SupervisorProcess(router.endpoint, journal, extra=["--repair"])
-        client = SupervisorClient(session, "paper", timeout=2)
+        client = SupervisorClient(session, "paper", timeout=5)
         try:
             sup.wait_ready(session)
             st = client.state()

@@ -108,6 +108,9 @@ class Recovery:
 class Journal:
     """One SQLite file; one writer (the service's decision thread), thread-safe readers."""
 
+    CHECKPOINT_SECONDS = 30.0  # background WAL checkpoint at least this often
+    CHECKPOINT_WAL_BYTES = 8 << 20  # or as soon as the WAL is this big
+
     def __init__(self, path: str | os.PathLike, cell: str, model: str, snapshot_every: int = 1000):
         self.path = str(path)
         self.cell = cell
@@ -322,12 +325,21 @@ class Journal:
             conn = self._connect()
         except sqlite3.Error:
             return
+        wal, last = f"{self.path}-wal", time.monotonic()
         try:
             while not self._stop.wait(1.0):
+                # rarely (its fsync competes with the commits' fsyncs), but before the WAL grows big
+                try:
+                    big = os.path.getsize(wal) > self.CHECKPOINT_WAL_BYTES
+                except OSError:
+                    big = False
+                if not big and time.monotonic() - last < self.CHECKPOINT_SECONDS:
+                    continue
                 try:
                     conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
                 except sqlite3.Error:
                     pass
+                last = time.monotonic()
         finally:
             conn.close()
 

@@ -30,14 +30,18 @@ class SupervisorProcess:
                                      env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
 
     def wait_ready(self, session, timeout: float = 30.0) -> None:
-        """Block until the supervisor's liveliness token is visible, or raise with its output."""
+        """Block until THIS supervisor answers: its liveliness token is visible and a state
+        query gets a reply (a killed predecessor's token can linger a moment on the router,
+        but a dead process answers no query)."""
         key = keys.alive(self.cell, "supervisor")
+        state_key = keys.supervisor_state(self.cell)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"supervisor exited with {self.proc.returncode}: {self.output()}")
             if list(session.liveliness().get(key, timeout=1.0)):
-                return
+                if any(r.ok is not None for r in session.get(state_key, timeout=1.0)):
+                    return
             time.sleep(0.05)
         self.kill()
         raise TimeoutError(f"supervisor not ready after {timeout} s: {self.output()}")
