@@ -36,7 +36,7 @@ MACHINES = ("first_task", "conveyor", "second_task")
 
 
 def cell_services(cell: str, *, endpoint: str, journal: str, rate: str = "1", model: str | None = None,
-                  body_log: str | None = None) -> dict[str, ServiceSpec]:
+                  dashboard_port: int = 8080) -> dict[str, ServiceSpec]:
     """The services of `cell`, in start order, with their full command lines."""
     specs = [
         ServiceSpec("router", ("router", "--listen", endpoint), "services.common.router_cli", alive=None,
@@ -48,7 +48,8 @@ def cell_services(cell: str, *, endpoint: str, journal: str, rate: str = "1", mo
         ServiceSpec("conveyor", ("conveyor",), "services.conveyor.cli", alive="conveyor"),
         ServiceSpec("first_task", ("robot", "--task", "first"), "services.robot.cli", alive="first_task"),
         ServiceSpec("second_task", ("robot", "--task", "second"), "services.robot.cli", alive="second_task"),
-        ServiceSpec("dashboard", ("dashboard",), "services.dashboard.cli", alive="dashboard",
+        ServiceSpec("dashboard", ("dashboard", "--port", str(dashboard_port)), "services.dashboard.cli",
+                    alive="dashboard",
                     needed_for_delivery=False),
     ]
     out = {}

@@ -18,6 +18,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,8 +33,22 @@ from services.common.protocol.supervisor import LogEntry
 from services.common.session import BusOptions, free_port, open_session, wait_for_port
 
 
+#: recovery flags: each ends a failure branch in the supervisor's initial state
+RECOVERY_EVENTS = (15, 17, 23)
+
+
 class BringupError(RuntimeError):
     """The cell could not be brought up (a service missing, not ready, or the router down)."""
+
+
+def _port_or_free(port: int, host: str) -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+            return port
+        except OSError:
+            return free_port(host)
 
 
 def default_out_dir() -> Path:
@@ -54,6 +69,9 @@ class Options:
     deliver_args: list[str] = field(default_factory=list)
     backoff: Backoff = field(default_factory=Backoff)
     quiet: bool = False
+    dashboard_port: int = 8080  # taken if free, else any free port (said at start)
+    #: deliveries started again after a failure branch brought the cell back to its initial state
+    redeliver: int = 5
 
 
 class Bringup:
@@ -65,8 +83,9 @@ class Bringup:
         self.port = opts.port or free_port(opts.host)
         self.endpoint = f"tcp/{opts.host}:{self.port}"
         self.journal = str((self.out / "journal.sqlite").resolve())
+        self.dashboard_port = _port_or_free(opts.dashboard_port, opts.host)
         self.specs = cell_services(opts.cell, endpoint=self.endpoint, journal=self.journal, rate=opts.rate,
-                                   model=opts.model)
+                                   model=opts.model, dashboard_port=self.dashboard_port)
         self.chosen, self.missing = select(self.specs, opts.services)
         self.pm = ProcessManager(self.out / "logs", notify=self._notify, backoff=opts.backoff,
                                  env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")})
@@ -82,6 +101,10 @@ class Bringup:
         self.watcher: BusWatcher | None = None
         self.figure: Figure6 | None = None
         self._events = open(self.out / "events.jsonl", "a", encoding="utf-8")
+        self._delivering = False
+        self.redeliveries = 0
+        #: extra callbacks for every accepted entry, in order (chaos schedules faults with them)
+        self.listeners: list[Callable[[LogEntry], None]] = []
 
     # ------------------------------------------------------------------ helpers
     def say(self, msg: str) -> None:
@@ -101,6 +124,8 @@ class Bringup:
         if self.missing:
             self.say(f"up: not available in this tree (not started): {', '.join(self.missing)}")
         self.say(f"up: cell {self.opts.cell}, router {self.endpoint}, output {self.out}")
+        if "dashboard" in self.pm.procs:
+            self.say(f"up: dashboard at http://{self.opts.host}:{self.dashboard_port}/")
         self.pm.start("router")
         try:
             wait_for_port(self.opts.host, self.port, timeout=30)
@@ -153,6 +178,7 @@ class Bringup:
 
     def deliver(self, timeout: float = 60.0) -> None:
         """Start a delivery with `overseer deliver` (retried until the first task accepts the goal)."""
+        self._delivering = True
         cmd = [sys.executable, "-m", "services.cli", "deliver", "--cell", self.opts.cell,
                "--connect", self.endpoint, *self.opts.deliver_args]
         deadline = time.monotonic() + timeout
@@ -173,6 +199,12 @@ class Bringup:
             self.sim_at_delivery = self.watcher.sim_time
         return ok
 
+    def kill(self, name: str) -> bool:
+        """SIGKILL one service, as a crash would (the process manager restarts it)."""
+        if name not in self.pm.procs:
+            return False
+        return self.pm.kill(name)
+
     # ------------------------------------------------------------------ stream
     def _on_entry(self, e: LogEntry) -> None:
         self._events.write(json.dumps({**e.model_dump(mode="json"), "sim_time": self.watcher.sim_time,
@@ -184,6 +216,30 @@ class Bringup:
             self.progress.advance(e)
         if self.figure is not None and e.kind == "event":
             self.figure.on_event(e.event)
+        for listener in list(self.listeners):
+            try:
+                listener(e)
+            except Exception as exc:  # a listener's bug must not stop the stream
+                self.say(f"   listener failed on #{e.supervisor_seq}: {exc}")
+        if e.kind == "event" and e.event in RECOVERY_EVENTS and self._delivering:
+            self._redeliver(e)
+
+    def _redeliver(self, e: LogEntry) -> None:
+        """A recovery flag (15, 17, 23) returns the cell to its initial state: ask for the delivery again."""
+        if self.redeliveries >= self.opts.redeliver:
+            self.say(f"up: {e.name} ended a failure branch; no more delivery attempts "
+                     f"({self.redeliveries} restarts already)")
+            return
+        self.redeliveries += 1
+        self.say(f"up: {e.name}: the cell is back at its start; starting the delivery again "
+                 f"(attempt {self.redeliveries + 1})")
+
+        def again():
+            try:
+                self.deliver()
+            except BringupError as exc:
+                self.say(f"up: delivery attempt {self.redeliveries + 1} failed: {exc}")
+        threading.Thread(target=again, name="bringup-redeliver", daemon=True).start()
 
     def _on_alive(self, name: str, up: bool) -> None:
         if self.t_ready is not None:
@@ -208,6 +264,7 @@ class Bringup:
             "events": len(accepted),
             "deliveries": w.delivered if w else 0,
             "failures": self.progress.failures,
+            "delivery_attempts": (1 + self.redeliveries) if self._delivering else 0,
             "event_sequence": [e.event for e in accepted],
             "restarts": {n: m.restarts for n, m in self.pm.procs.items() if m.restarts},
             "snapshots": dict(self.figure.taken) if self.figure else {},

@@ -1,0 +1,308 @@
+"""Chaos trials: deliveries while services are SIGKILLed and physical faults are injected.
+
+Each trial brings the whole cell up (processes, or containers with `compose=True`),
+starts a delivery and, driven by the accepted events it sees:
+
+- kills: `kills_per_trial` times, after a randomly chosen event of the nominal run plus a
+  random delay, SIGKILLs a randomly chosen service of `kill` (processes: the process
+  manager restarts it with backoff; containers: the container's process is killed, and
+  `restart: unless-stopped` brings it back — `docker kill` would count as a manual stop);
+- faults: one physical fault per trial, cycling through the three failure branches of
+  the model: a push on the robot while the first task walks (0 -> 17), the box knocked
+  off the running belt (2 -> 15), a push while the second task walks (4 -> 23);
+
+then checks (services/bringup/checks.py): safety against L(S/G), no event lost or
+duplicated (journal vs publications seen on the bus), delivery within the time bound,
+no motion command outside granted states (body and belt commands seen on the bus).
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import msgpack
+
+from services.bringup import checks
+from services.bringup.up import Bringup, BringupError, Options
+from services.common import keys
+from services.common.protocol.supervisor import LogEntry
+
+#: events of the nominal run after which a kill may be scheduled (13 ends the trial)
+KILL_TRIGGERS = (1, 3, 5, 19, 7, 21, 9, 11)
+#: fault branches: name -> (trigger event, fault kind, expected failure event, delay range in sim s)
+FAULTS = {
+    "first": (1, "push_robot", 0, (0.5, 2.0)),
+    "box": (19, "knock_box", 2, (0.1, 0.5)),
+    "second": (9, "push_robot", 4, (0.5, 2.0)),
+}
+DEFAULT_KILL = ("supervisor", "planner", "conveyor", "first_task", "second_task")
+
+
+@dataclass
+class ChaosOptions:
+    cell: str = "paper"
+    trials: int = 3
+    seed: int = 0
+    kill: tuple[str, ...] = DEFAULT_KILL
+    kills_per_trial: int = 2
+    faults: tuple[str, ...] = tuple(FAULTS)
+    rate: str = "max"
+    trial_timeout: float = 600.0
+    out: Path = field(default_factory=lambda: Path("out") / time.strftime("chaos-%Y%m%d-%H%M%S"))
+    compose: bool = False
+    verbose: bool = False
+
+
+@dataclass
+class TrialResult:
+    index: int
+    delivered: bool
+    wall_s: float
+    kills: list[str]
+    faults: list[str]
+    failure_events: list[int]
+    report: checks.Report
+    events: list[int]
+    error: str = ""
+
+    def line(self) -> str:
+        r = self.report
+        return (f"trial {self.index}: {'delivered' if self.delivered else 'NOT delivered'} in {self.wall_s:.1f} s, "
+                f"{len(self.events)} events, kills [{', '.join(self.kills)}], faults [{', '.join(self.faults)}] "
+                f"-> failures {self.failure_events}; safety {len(r.safety_violations)} lost {len(r.lost)} "
+                f"dup {len(r.duplicates)} ungranted {len(r.ungranted)}{' ' + self.error if self.error else ''}")
+
+
+class CommandRecorder:
+    """Every body and belt command on the bus, with the wall time it was seen."""
+
+    def __init__(self, session, cell: str):
+        self.session, self.cell = session, cell
+        self.commands: list[checks.Command] = []
+        self._subs = []
+        self._lock = threading.Lock()
+
+    def start(self) -> "CommandRecorder":
+        root = keys.cell_root(self.cell)
+        self._subs.append(self.session.declare_subscriber(f"{root}/body/*/cmd", self._body))
+        self._subs.append(self.session.declare_subscriber(f"{root}/conveyor/*/cmd", self._belt))
+        return self
+
+    def _decode(self, sample):
+        try:
+            obj = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        except Exception:
+            return None
+        return obj if isinstance(obj, dict) else None
+
+    def _body(self, sample) -> None:
+        obj = self._decode(sample)
+        if obj is not None:
+            with self._lock:
+                self.commands.append(checks.body_command(obj, time.time()))
+
+    def _belt(self, sample) -> None:
+        obj = self._decode(sample)
+        if obj is not None:
+            with self._lock:
+                self.commands.append(checks.belt_command(obj, time.time()))
+
+    def close(self) -> list[checks.Command]:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        with self._lock:
+            return list(self.commands)
+
+
+class Plan:
+    """This trial's kills and fault, fired by the accepted events as they stream in."""
+
+    def __init__(self, rng: random.Random, opts: ChaosOptions, index: int, kill: Callable[[str], bool],
+                 inject: Callable[[str], str | None], say: Callable[[str], None], time_scale: float):
+        self.rng, self.kill_fn, self.inject_fn, self.say = rng, kill, inject, say
+        self.kills: list[str] = []
+        self.faults: list[str] = []
+        self.time_scale = time_scale
+        self._timers: list[threading.Timer] = []
+        self._fired: set[tuple[str, int]] = set()
+        n = max(0, opts.kills_per_trial) if opts.kill else 0
+        self.kill_at = sorted((rng.choice(KILL_TRIGGERS), rng.uniform(0.0, 1.5), rng.choice(list(opts.kill)))
+                              for _ in range(n))
+        self.fault = opts.faults[index % len(opts.faults)] if opts.faults else None
+        self._stopped = False
+
+    def on_entry(self, e: LogEntry) -> None:
+        if e.kind != "event" or self._stopped:
+            return
+        for k, (trigger, delay, service) in enumerate(self.kill_at):
+            if trigger == e.event and ("kill", k) not in self._fired:
+                self._fired.add(("kill", k))
+                self._later(delay, lambda s=service, ev=e.event: self._kill(s, ev))
+        if self.fault is not None and ("fault", 0) not in self._fired:
+            trigger, kind, _, (lo, hi) = FAULTS[self.fault]
+            if e.event == trigger:
+                self._fired.add(("fault", 0))
+                self._later(self.rng.uniform(lo, hi) * self.time_scale, lambda: self._inject(kind))
+
+    def _later(self, delay: float, fn) -> None:
+        t = threading.Timer(delay, fn)
+        t.daemon = True
+        self._timers.append(t)
+        t.start()
+
+    def _kill(self, service: str, after: int) -> None:
+        if self._stopped:
+            return
+        if self.kill_fn(service):
+            self.kills.append(service)
+            self.say(f"   chaos: SIGKILL {service} (after event {after})")
+
+    def _inject(self, kind: str) -> None:
+        if self._stopped:
+            return
+        err = self.inject_fn(kind)
+        if err is None:
+            self.faults.append(kind)
+            self.say(f"   chaos: fault {kind} injected")
+        else:
+            self.say(f"   chaos: fault {kind} refused: {err}")
+
+    def stop(self) -> None:
+        self._stopped = True
+        for t in self._timers:
+            t.cancel()
+
+
+def inject_fault(session, cell: str, kind: str, timeout: float = 10.0) -> str | None:
+    """Ask the physics service for a fault; None if done, else the reason."""
+    key = keys.sim_query(cell, "fault")
+    try:
+        for reply in session.get(key, payload=msgpack.packb({"v": 1, "kind": kind}), timeout=timeout):
+            if reply.ok is not None:
+                obj = msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
+                return None if not isinstance(obj, dict) or obj.get("ok", True) else str(obj.get("reason"))
+            return reply.err.payload.to_bytes().decode(errors="replace")
+    except Exception as exc:
+        return str(exc)
+    return f"no reply on {key}"
+
+
+def read_journal(cell: str, path: str) -> list[checks.Entry]:
+    """Every entry of a (stopped) supervisor's journal file, hash chain verified."""
+    from des.model import load_cell
+
+    from services.supervisor.engine import CompiledModel
+    from services.supervisor.journal import Journal
+
+    model = CompiledModel(load_cell(cell))
+    j = Journal(path, cell, model.digest)
+    try:
+        j.open()
+        j.verify()
+        return [checks.Entry.of(r) for r in j.entries(0, 10**9)]
+    finally:
+        j.close()
+
+
+def _time_scale(rate: str) -> float:
+    """Wall seconds per sim second (roughly): faults are timed in sim time."""
+    if rate == "max":
+        return 0.3
+    return 1.0 / float(rate)
+
+
+def run_trial(index: int, opts: ChaosOptions, say: Callable[[str], None]) -> TrialResult:
+    from des.model import load_cell
+
+    cell = load_cell(opts.cell)
+    rng = random.Random(f"{opts.seed}:{index}")
+    out = Path(opts.out) / f"trial-{index}"
+    if opts.compose:
+        from services.bringup.compose_cell import ComposeCell
+        up = ComposeCell(opts.cell, out, rate=opts.rate, notify=say, project=f"overseerchaos{index}")
+    else:
+        up = Bringup(Options(cell=opts.cell, rate=opts.rate, out=out, snapshots=False, quiet=not opts.verbose),
+                     notify=say)
+    t0 = time.monotonic()
+    error, delivered, plan, recorder = "", False, None, None
+    observed: list[LogEntry] = []
+    journal: list[checks.Entry] = []
+    try:
+        why = up.can_deliver()
+        if why:
+            raise BringupError(why)
+        up.start()
+        up.wait_ready()
+        recorder = CommandRecorder(up.session, opts.cell).start()
+        plan = Plan(rng, opts, index, kill=up.kill, inject=lambda k: inject_fault(up.session, opts.cell, k),
+                    say=say, time_scale=_time_scale(opts.rate))
+        up.listeners.append(plan.on_entry)
+        up.deliver()
+        delivered = up.wait_delivered(opts.trial_timeout)
+        if not delivered:
+            error = f"no delivery within {opts.trial_timeout:.0f} s"
+    except BringupError as exc:
+        error = str(exc)
+    finally:
+        if plan is not None:
+            plan.stop()
+        commands = recorder.close() if recorder is not None else []
+        if up.watcher is not None:
+            observed = list(up.watcher.observed)
+        if opts.compose:
+            journal = up.journal_entries()
+        summary = up.close("delivered" if delivered else f"not delivered: {error}")
+        if not opts.compose:
+            try:
+                journal = read_journal(opts.cell, up.journal)
+            except Exception as exc:
+                error = error or f"journal unreadable: {exc}"
+    wall = time.monotonic() - t0
+    report = checks.Report()
+    report.safety_violations = checks.safety(cell, journal)
+    report.lost, report.duplicates = checks.consistency(journal, [checks.Entry.of(o) for o in observed])
+    report.ungranted = checks.ungranted(cell, journal, commands)
+    report.halts = [f"#{e.supervisor_seq} halt" for e in journal if e.kind == "halt"]
+    events = [e.event for e in journal if e.kind == "event"]
+    result = TrialResult(index, delivered, wall, plan.kills if plan else [], plan.faults if plan else [],
+                         [e for e in events if e in (0, 2, 4)], report, events, error)
+    (out / "chaos.json").write_text(json.dumps({
+        "trial": index, "delivered": delivered, "wall_s": wall, "kills": result.kills, "faults": result.faults,
+        "events": events, "error": error, "safety_violations": report.safety_violations, "lost": report.lost,
+        "duplicates": report.duplicates, "ungranted": report.ungranted, "halts": report.halts,
+        "commands_seen": len(commands), "publications_seen": len(observed), "summary": summary,
+    }, indent=2, default=str) + "\n")
+    return result
+
+
+def run(opts: ChaosOptions, say: Callable[[str], None] = print) -> tuple[list[TrialResult], str]:
+    results = []
+    for i in range(opts.trials):
+        say(f"chaos: trial {i + 1}/{opts.trials} (seed {opts.seed}) ...")
+        r = run_trial(i, opts, say)
+        results.append(r)
+        say("chaos: " + r.line())
+        for k in ("safety_violations", "lost", "duplicates", "ungranted"):
+            for msg in getattr(r.report, k)[:5]:
+                say(f"chaos:   {k}: {msg}")
+    line = summary_line(results)
+    return results, line
+
+
+def summary_line(results: list[TrialResult]) -> str:
+    return (f"chaos: trials={len(results)} deliveries={sum(r.delivered for r in results)} "
+            f"safety_violations={sum(len(r.report.safety_violations) for r in results)} "
+            f"lost_events={sum(len(r.report.lost) for r in results)} "
+            f"duplicate_events={sum(len(r.report.duplicates) for r in results)} "
+            f"ungranted_actions={sum(len(r.report.ungranted) for r in results)} "
+            f"kills={sum(len(r.kills) for r in results)} faults={sum(len(r.faults) for r in results)}")
