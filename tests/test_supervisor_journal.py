@@ -235,3 +235,17 @@ def test_journal_of_another_model_is_refused(tmp_path, model):
     j = Journal(path, "other", model.digest)
     with pytest.raises(JournalError, match="this supervisor runs cell 'other'"):
         recover(Engine(model), j)
+
+
+def test_a_journal_has_one_writer(tmp_path, model):
+    path = tmp_path / "j.sqlite"
+    j = Journal(path, "paper", model.digest)
+    recover(Engine(model), j)
+    try:
+        with pytest.raises(JournalError, match=f"in use by another process \\(pid {os.getpid()}"):
+            recover(Engine(model), Journal(path, "paper", model.digest))
+    finally:
+        j.close()
+    j2 = Journal(path, "paper", model.digest)  # free again once the first is closed
+    recover(Engine(model), j2)
+    j2.close()

@@ -448,3 +448,13 @@ def test_failed_commit_stops_the_supervisor_without_replying(module_router, mode
         assert c.submit(3, seq=2).accepted  # and can be asked again
     finally:
         c.close()
+
+
+def test_a_second_supervisor_for_the_same_cell_refuses_to_start(cell, model, tmp_path):
+    from services.supervisor.service import SupervisorConflict
+    second = SupervisorService(cell._srv_session, cell.name, model,
+                               Journal(tmp_path / "other.sqlite", cell.name, model.digest), exclusive_wait=1.0)
+    with pytest.raises(SupervisorConflict, match=f"another supervisor already serves cell '{cell.name}'"):
+        second.start()
+    second.stop()
+    assert cell.submit(1).accepted  # the first one is unaffected

@@ -88,7 +88,7 @@ def _verify(args, model, path: str) -> int:
 
 def _run(args, model, journal_path: str) -> int:
     from services.supervisor.journal import Journal, JournalError
-    from services.supervisor.service import SupervisorService
+    from services.supervisor.service import SupervisorConflict, SupervisorService
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -104,6 +104,10 @@ def _run(args, model, journal_path: str) -> int:
                 print(f"overseer supervisor: {exc}", file=sys.stderr)
                 service.stop()
                 return 3
+            except SupervisorConflict as exc:
+                print(f"overseer supervisor: {exc}", file=sys.stderr)
+                service.stop()
+                return 1
             if rec.repaired:
                 print(f"overseer supervisor: journal repaired: {rec.repaired}", file=sys.stderr)
             st = service.engine.view()

@@ -23,6 +23,7 @@ Why each piece:
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
@@ -124,6 +125,7 @@ class Journal:
         self._last_snapshot = 0
         self._checkpointer: threading.Thread | None = None
         self._stop = threading.Event()
+        self._lock_fd: int | None = None
         self.commit_seconds = array("d")
         self.entries_written = 0
 
@@ -138,6 +140,7 @@ class Journal:
         """Open (or create) the journal, verify it, and return what to replay."""
         t0 = time.perf_counter()
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        self._lock_exclusive()
         try:
             self._db = self._connect()
             self._db.execute("PRAGMA wal_autocheckpoint=0")  # checkpoints run in the background
@@ -163,6 +166,21 @@ class Journal:
         self._checkpointer.start()
         rec.seconds = time.perf_counter() - t0
         return rec
+
+    def _lock_exclusive(self) -> None:
+        """One supervisor per journal: two writers would fork the history."""
+        lock_path = f"{self.path}.lock"
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise JournalError(f"journal {self.path} is in use by another process (pid {holder}, lock "
+                               f"{lock_path}); refusing to start a second writer") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self._lock_fd = fd
 
     def _check_meta(self) -> None:
         db = self._db
@@ -356,6 +374,9 @@ class Journal:
                 except sqlite3.Error:
                     pass
                 setattr(self, name, None)
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = None
 
 
 def read_meta(path: str) -> dict[str, str]:

@@ -65,6 +65,10 @@ class _Throttled:
         self.logger.warning("%s", msg)
 
 
+class SupervisorConflict(RuntimeError):
+    """Another supervisor is live on the same cell."""
+
+
 def recover(engine: Engine, journal: Journal, repair: bool = False) -> Recovery:
     """Open the journal and bring the engine to its last committed state."""
     rec = journal.open(repair=repair)
@@ -80,7 +84,8 @@ class SupervisorService:
 
     def __init__(self, session: zenoh.Session, cell: str, model: CompiledModel, journal: Journal, *,
                  rate_limit: float = 200.0, burst: int = 100, max_batch: int = 1024,
-                 channel_capacity: int = 8192, repair: bool = False) -> None:
+                 channel_capacity: int = 8192, repair: bool = False,
+                 exclusive_wait: float | None = 15.0) -> None:
         self.session = session
         self.cell = keys.segment(cell, "cell")
         self.model = model
@@ -90,6 +95,7 @@ class SupervisorService:
         self.max_batch = max_batch
         self.channel_capacity = channel_capacity
         self.repair = repair
+        self.exclusive_wait = exclusive_wait
         self._lock = threading.Lock()  # engine + journal writer: decision batches and resets
         self._thread: threading.Thread | None = None
         self._decls: list[Any] = []
@@ -110,6 +116,8 @@ class SupervisorService:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Recovery:
+        if self.exclusive_wait is not None:
+            self._wait_for_no_other_supervisor(self.exclusive_wait)
         self.recovery = recover(self.engine, self.journal, self.repair)
         self._publish_view()
         s = self.session
@@ -129,6 +137,20 @@ class SupervisorService:
         self._decls.append(self._token)
         self._pub_state.put(self._state_bytes)
         return self.recovery
+
+    def _wait_for_no_other_supervisor(self, wait: float) -> None:
+        """Two supervisors answering one cell would both grant: refuse to be the second.
+
+        A predecessor that was just killed may keep its liveliness token on the router for
+        a moment (until its session is seen closed or its lease expires), so wait that out."""
+        key = keys.alive(self.cell, "supervisor")
+        deadline = time.monotonic() + wait
+        while list(self.session.liveliness().get(key, timeout=1.0)):
+            if time.monotonic() > deadline:
+                raise SupervisorConflict(
+                    f"another supervisor already serves cell {self.cell!r} (liveliness token {key} "
+                    f"present for {wait:g} s); refusing to start a second one")
+            time.sleep(0.2)
 
     def stop(self) -> None:
         for d in reversed(self._decls):
