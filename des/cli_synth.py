@@ -48,12 +48,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 class Progress:
-    """Stage-by-stage progress on stderr; a live elapsed-time line on a terminal."""
+    """Stage-by-stage progress on stderr, with timings.
 
-    def __init__(self, stream=None, enabled: bool = True):
+    On a terminal a live line shows the elapsed time and the latest news from the
+    operation (states explored, fixpoint round); elsewhere (logs, CI) a stage that runs
+    longer than `every` seconds prints such a line every `every` seconds.
+    """
+
+    def __init__(self, stream=None, enabled: bool = True, every: float = 10.0):
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.live = enabled and getattr(self.stream, "isatty", lambda: False)()
+        self.every = every
         self.stage = None
         self.info = ""
         self.t0 = 0.0
@@ -63,7 +69,10 @@ class Progress:
 
     def note(self, *info) -> None:
         """Callback for the des operations (their `progress` argument)."""
-        self.info = " ".join(str(x) for x in info)
+        if len(info) == 2 and all(isinstance(x, int) for x in info):
+            self.info = f"{info[0]} states found, frontier {info[1]}"  # product exploration
+        else:
+            self.info = " ".join(str(x) for x in info)
 
     def start(self, stage: str) -> None:
         self.n += 1
@@ -72,19 +81,23 @@ class Progress:
         self.t0 = time.perf_counter()
         if not self.enabled:
             return
-        if self.live:
-            self.stop_event.clear()
-            self.thread = threading.Thread(target=self._tick, daemon=True)
-            self.thread.start()
-        else:
+        if not self.live:
             print(f"[{self.n}] {stage} ...", file=self.stream, flush=True)
+        self.stop_event.clear()
+        self.thread = threading.Thread(target=self._tick, daemon=True)
+        self.thread.start()
 
     def _tick(self) -> None:
-        while not self.stop_event.wait(0.25):
+        period = 0.25 if self.live else self.every
+        while not self.stop_event.wait(period):
             el = time.perf_counter() - self.t0
             extra = f"  {self.info}" if self.info else ""
-            print(f"\r[{self.n}] {self.stage} ... {el:6.1f} s{extra}\033[K", end="",
-                  file=self.stream, flush=True)
+            if self.live:
+                print(f"\r[{self.n}] {self.stage} ... {el:6.1f} s{extra}\033[K", end="",
+                      file=self.stream, flush=True)
+            else:
+                print(f"[{self.n}] {self.stage} ... {el:.0f} s{extra}", file=self.stream,
+                      flush=True)
 
     def done(self, result: str = "") -> float:
         el = time.perf_counter() - self.t0
@@ -93,7 +106,8 @@ class Progress:
                 self.stop_event.set()
                 self.thread.join()
                 self.thread = None
-                print("\r\033[K", end="", file=self.stream)
+                if self.live:
+                    print("\r\033[K", end="", file=self.stream)
             print(f"[{self.n}] {self.stage}: {el:.3f} s" + (f"  -> {result}" if result else ""),
                   file=self.stream, flush=True)
         return el

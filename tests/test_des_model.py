@@ -404,3 +404,22 @@ def test_cell_why(cell):
     assert cell.explainer() is cell.explainer()
     with pytest.raises(ValueError):
         cell.why(4, 19)  # allowed there
+
+
+def test_progress_reports_long_stages(capsys):
+    import io
+    import time as _time
+
+    from des.cli_synth import Progress
+
+    stream = io.StringIO()
+    prog = Progress(stream=stream, every=0.05)
+    prog.start("long stage")
+    prog.note(1200, 300)
+    _time.sleep(0.2)
+    prog.done("(3, 4)")
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "[1] long stage ..."
+    assert any(re.fullmatch(r"\[1\] long stage \.\.\. \d+ s  1200 states found, frontier 300", l)
+               for l in lines[1:-1])
+    assert re.fullmatch(r"\[1\] long stage: \d\.\d{3} s  -> \(3, 4\)", lines[-1])
