@@ -224,9 +224,11 @@ def test_first_goal_to_second_floor_through_the_stairs(paper, paper_geometry):
     assert len({round(w.z, 2) for w in climbing}) >= 3, sorted({round(w.z, 2) for w in climbing})
     for w in climbing:
         assert 1.2 <= w.x <= 2.4 and 0.3 <= w.y <= 2.1, f"off the staircase at intermediate height: {w}"
-        # the robot climbs facing up the stairs (+y; diagonally at most 40 deg where the
-        # path turns toward the mezzanine), not sideways
-        assert abs(math.remainder(w.yaw - math.pi / 2, 2 * math.pi)) < 0.7, f"not facing up the stairs: {w}"
+        # the robot climbs facing up the stairs (+y), not sideways: on the middle treads
+        # within 0.5 rad; on the first and the last tread, where the path may enter or leave
+        # diagonally (it faces its direction of travel), within 1 rad
+        off = abs(math.remainder(w.yaw - math.pi / 2, 2 * math.pi))
+        assert off < (0.5 if 0.2 < w.z < 0.5 else 1.0), f"not facing up the stairs: {w}"
     # and it walks forward: inner waypoints face their direction of travel
     wps = res.waypoints
     backwards = [b for a, b, c in zip(wps, wps[1:], wps[2:])

@@ -1,12 +1,21 @@
 """SE(2) path planning with OMPL over a TraversabilityMap.
 
-The state validity checker is one lookup in the footprint-free grid of the state's yaw
-bin; the motion validator samples a segment at half a cell and a fraction of a yaw bin,
-checks every sample's footprint (vectorised) and refuses any height jump between
-consecutive samples above the robot's climbable step, so stairs are usable and walls are
-not.  The planner is BIT* (asymptotically optimal) under a time budget, stopped early
-once its path is within `good_enough` of the map's lower bound (the any-angle grid
-reference); then OMPL's path simplifier and a final check of every waypoint and segment.
+* State validity: one lookup in the footprint-free grid of the state's yaw bin.
+* Motion validity (a custom ob.MotionValidator): every (cell, yaw bin) pair the straight
+  motion passes, found exactly from its grid-line and bin-boundary crossings, must be
+  footprint-free, and no height jump between consecutive cells on the way may exceed the
+  climbable step, so stairs are usable and walls are not.  Exact means a piece of a valid
+  motion is valid, so densified waypoints stay valid.
+* Planning: BIT* (asymptotically optimal) with the path-length objective, run in slices
+  of the time budget; after each improvement a copy is simplified by OMPL's
+  PathSimplifier, and the search stops once the simplified path is within `good_enough`
+  of the map's lower bound (the any-angle grid reference of reference.py) or when the
+  budget is spent.
+* Output: waypoints at most `waypoint_spacing` apart with the surface height under them,
+  turned to face the direction of travel wherever the footprint allows (_face_travel),
+  each waypoint and segment checked once more.
+
+Unreachable goals are answered from the map's connected components before OMPL runs.
 Failures carry a code and a sentence: see REASONS.
 """
 
@@ -148,16 +157,6 @@ class Planner:
         yaw = a[2] + dyaw * t
         kbin = np.rint(np.mod(yaw, math.pi) / w).astype(np.int64) % m.params.yaw_bins
         return kbin, j, i
-
-    def segment_samples(self, a, b):
-        """Poses (x, y, yaw arrays) at the cell/bin pairs of `segment_cells` (for drawing
-        and tests)."""
-        cells = self.segment_cells(a, b)
-        if cells is None:
-            return None
-        _, j, i = cells
-        x, y = self.map.centre(j, i)
-        return x, y, cells[0] * self._bin_width
 
     def motion_valid(self, a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
         """Every footprint along a -> b fits, and no height jump between consecutive cells
