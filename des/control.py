@@ -105,14 +105,20 @@ def condat(plant: Automaton, sup: Automaton) -> dict[int, tuple[int, ...]]:
     ex, _ = _pair_product(plant, sup)
     s = ex.component_states(0)
     g = ex.component_states(1)
-    rows, cols = [], []
+    keys = []
     for j in range(len(ctrl)):
         hit = np.flatnonzero((c_plant[g, j] >= 0) & (c_sup[s, j] < 0))
-        rows.append(s[hit])
-        cols.append(np.full(hit.size, j, dtype=np.int64))
-    pairs = np.unique(np.stack((np.concatenate(rows), np.concatenate(cols)), axis=1), axis=0)
-    for x in np.unique(pairs[:, 0]) if pairs.size else []:
-        out[int(x)] = tuple(ctrl[int(j)] for j in pairs[pairs[:, 0] == x, 1])
+        keys.append(s[hit] * len(ctrl) + j)
+    keys = np.unique(np.concatenate(keys))          # sorted by (state, event)
+    if keys.size == 0:
+        return out
+    states, cols = np.divmod(keys, len(ctrl))
+    events = np.asarray(ctrl, dtype=np.int64)[cols].tolist()
+    cuts = np.flatnonzero(np.diff(states)) + 1
+    starts = [0] + cuts.tolist()
+    ends = cuts.tolist() + [keys.size]
+    for x, lo, hi in zip(states[starts].tolist(), starts, ends):
+        out[x] = tuple(events[lo:hi])
     return out
 
 

@@ -37,13 +37,17 @@ def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
         if method == "auto" and rounds >= MOORE_ROUNDS:
             break
         rounds += 1
-        key = cls.copy()
-        for k in range(tab.shape[1]):
-            succ = tab[:, k]
-            sc = np.where(succ >= 0, cls[np.maximum(succ, 0)], -1) + 1
-            _, key = np.unique(key * (n + 1) + sc, return_inverse=True)
-        new_n = int(key.max()) + 1
-        cls = key.astype(np.int64)
+        # signature of a state: its class and the classes of its successors
+        sig = np.empty((n, tab.shape[1] + 1), dtype=np.int64)
+        sig[:, 0] = cls
+        sig[:, 1:] = np.where(tab >= 0, cls[np.maximum(tab, 0)], -1)
+        order = np.lexsort(sig.T[::-1])
+        ordered = sig[order]
+        step = np.any(ordered[1:] != ordered[:-1], axis=1)
+        key = np.empty(n, dtype=np.int64)
+        key[order] = np.concatenate(([0], np.cumsum(step)))
+        new_n = int(key[order[-1]]) + 1
+        cls = key
         if new_n == n_cls:
             return cls
         n_cls = new_n
