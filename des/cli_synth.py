@@ -257,6 +257,7 @@ def _write(cell, plant, spec, sup, condat, out: Path, args, prog, explainer) -> 
                 continue
             written.append(write_dot(a, out / f"{stem}.dot", title=full))
             if can_draw and a.n_states <= args.max_draw:
+                prog.note(f"drawing {stem}.svg")
                 try:
                     written.append(render(written[-1].read_text(), out / f"{stem}.svg",
                                           engine=layout_engine(a)))
