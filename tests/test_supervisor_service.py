@@ -288,6 +288,8 @@ def _unchanged(cell, before):
      "unsupported protocol version 7"),
     (msgpack.packb({"seq": 1, "event": 1, "kind": "request", "data": {"x": "a" * MAX_PAYLOAD}}),
      "bad_payload", "payload too large"),
+    (msgpack.packb({"seq": 1, "event": 1, "kind": "request", "data": {"blob": b"\x00\xff"}}, use_bin_type=True),
+     "bad_payload", "data.blob: input was not a valid JSON value"),
 ])
 def test_bad_payloads_are_refused_precisely(cell, payload, code, reason, caplog):
     cell.walk([1])

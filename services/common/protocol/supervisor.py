@@ -11,9 +11,9 @@ not recorded (it changed nothing), so resending its `seq` simply asks again.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal
+from typing import ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
 from services.common.wire import Message
 
@@ -48,8 +48,8 @@ class EventSubmission(Message):
     event: int = Field(ge=0, le=2**31, description="event code (TCT convention: odd = controllable)")
     kind: Literal["request", "report"] = Field(
         description="`request` for a controllable event, `report` for an uncontrollable one")
-    data: dict[str, Any] | None = Field(
-        default=None, description="optional context (e.g. simulation time), copied into the log")
+    data: dict[str, JsonValue] | None = Field(
+        default=None, description="optional JSON-like context (e.g. simulation time), copied into the log")
 
 
 class Decision(Message):
@@ -115,7 +115,7 @@ class LogEntry(Message):
     state: int = Field(description="supervisor state after this entry")
     mode: Literal["running", "halted"]
     at: float = Field(description="wall-clock time of the decision, Unix seconds")
-    data: dict[str, Any] | None = None
+    data: dict[str, JsonValue] | None = None
 
 
 class LogPage(Message):
