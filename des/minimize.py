@@ -11,7 +11,9 @@ __all__ = ["minstate", "equivalence_classes"]
 
 # Moore rounds before switching to Hopcroft (deep automata, e.g. long chains,
 # need as many Moore rounds as their longest shortest distinguishing string).
-MOORE_ROUNDS = 32
+# A vectorised Moore round costs about n*k array cells, the Python Hopcroft
+# about n*k*log2(n) interpreted steps: Moore wins for some 50*log2(n) rounds.
+MOORE_ROUNDS_PER_LOG2 = 50
 
 
 def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
@@ -22,7 +24,7 @@ def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
     marking partition in rounds vectorised over states and events;
     ``"hopcroft"`` runs Hopcroft's algorithm (smaller-half splitting);
     ``"auto"`` does Moore rounds and finishes with Hopcroft if they have not
-    converged after `MOORE_ROUNDS`.
+    converged after ``MOORE_ROUNDS_PER_LOG2 * log2(n)`` rounds.
     """
     if method not in ("auto", "moore", "hopcroft"):
         raise ValueError(f"unknown method {method!r} (use 'auto', 'moore' or 'hopcroft')")
@@ -33,8 +35,9 @@ def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
         return cls
     n_cls = int(np.unique(cls).size)
     rounds = 0
+    limit = int(MOORE_ROUNDS_PER_LOG2 * np.log2(n + 2))
     while method != "hopcroft":
-        if method == "auto" and rounds >= MOORE_ROUNDS:
+        if method == "auto" and rounds >= limit:
             break
         rounds += 1
         # signature of a state: its class and the classes of its successors

@@ -160,13 +160,15 @@ def test_minstate_merges_equivalent_states_only():
     assert des.minstate(c).n_states == 1
 
 
-def test_minstate_of_a_deep_cycle_uses_hopcroft_and_finds_the_period():
-    # marked every 50 states on a 200-cycle: distinguishing strings up to length 49,
-    # more than the Moore rounds allowed before Hopcroft takes over
+def test_minstate_of_a_deep_cycle_finds_the_period(monkeypatch):
+    # marked every 50 states on a 200-cycle: distinguishing strings up to length 49
     cyc = des.Automaton(200, [(i, 1, (i + 1) % 200) for i in range(200)],
                         marked=list(range(0, 200, 50)))
     m = des.minstate(cyc)
     assert (m.n_states, m.n_transitions, m.marked.tolist()) == (50, 50, [0])
+    # Moore stopped early and finished by Hopcroft: the same result
+    monkeypatch.setattr(des.minimize, "MOORE_ROUNDS_PER_LOG2", 1)
+    assert des.minstate(cyc) == m
 
 
 def test_isomorph_ignores_numbering():
