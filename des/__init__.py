@@ -3,7 +3,15 @@
 Events are integers (odd = controllable, even = uncontrollable unless an automaton
 says otherwise). Every operation returns a new `Automaton` whose states are
 reachable and numbered in breadth-first order of discovery from the initial
-state, the events of a state taken in increasing code order (TCT's numbering).
+state, the events of a state taken in increasing code order. That is TCT's own
+numbering for SYNC and MEET; TCT numbers the results of TRIM, MINSTATE and
+SUPCON by order-preserving compaction instead, which `trim`, `minstate` and
+`supcon` reproduce exactly with ``numbering="tct"`` (the default results are
+isomorphic to TCT's).
+
+Core operations (TCT names): sync, meet, supcon, trim, selfloop, minstate,
+is_controllable, nonconflict, isomorph, condat; helpers: reachable,
+coreachable, subautomaton, is_nonblocking, is_trim, canonical.
 """
 from des.automaton import Automaton
 from des.compare import canonical, isomorph
