@@ -364,9 +364,14 @@ def test_service_answers_over_the_bus(router, paper):
             assert wall.code == "goal_in_obstacle"
             zero = _ask(s_client, "t1", PlanRequest(start="robot_start", goal="first_goal", budget_s=0).encode())
             assert zero.code == "bad_budget"
-            # still serving after all that
-            again = _ask(s_client, "t1", PlanRequest(start="robot_start", goal="first_goal").encode())
-            assert again.ok
+            # still serving after all that; the client helper gets the same answers
+            from services.planner.client import PlannerClient, PlannerUnreachable
+            client = PlannerClient(s_client, "t1")
+            again = client.plan("robot_start", Pose2(x=0.64, y=-3.6), budget_s=BUDGET)
+            assert again.ok and again.waypoints[-1].y == pytest.approx(-3.6)
+            assert client.plan("robot_start", "nowhere").code == "unknown_site"
+            with pytest.raises(PlannerUnreachable, match="no reply"):
+                PlannerClient(s_client, "no-such-cell").plan_raw(b"", timeout=0.5)
         finally:
             service.stop()
 

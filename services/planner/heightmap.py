@@ -306,13 +306,15 @@ def _cast_heights(model, data, group: int, x0, y0, nx, ny, res, top: float) -> n
     """Surface height and the geom hit (-1: none) per cell with one mj_multiRay call.
 
     mj_multiRay shoots rays from one point, so the point is put FAR above the map centre
-    (1e4 m): the rays are vertical to within 1e-3 rad and a hit lands < 2 mm off the cell
-    centre for a map of a few metres and a building a few metres high; the heights are
-    exact at the hit points.  Only the static group is enabled in the geomgroup mask.
+    (at least 1e4 m, and 2000 map half-diagonals): every ray is aimed at its cell centre
+    at the building's top and is vertical to within 1/2000 rad, so a hit lands at most
+    0.5 mm per metre below the top off its cell centre (1.5 mm for a 3 m building,
+    against 40 mm cells); the heights are exact at the hit points.  Only the static group
+    is enabled in the geomgroup mask.
     """
     import mujoco
 
-    far = 1.0e4
+    far = max(1.0e4, 2000.0 * 0.5 * float(np.hypot(nx * res, ny * res)))
     xs = x0 + (np.arange(nx) + 0.5) * res
     ys = y0 + (np.arange(ny) + 0.5) * res
     cx, cy = xs.mean(), ys.mean()

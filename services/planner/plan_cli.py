@@ -53,17 +53,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _over_bus(args, request):
-    from services.common import keys
-    from services.common.protocol.planner import PlanReply
     from services.common.session import BusOptions, open_session
+    from services.planner.client import PlannerClient
 
     with open_session(BusOptions.from_args(args)) as session:
-        replies = session.get(keys.planner_plan(args.cell), payload=request.encode(),
-                              timeout=args.timeout or request.budget_s + 10.0)
-        for reply in replies:
-            if reply.ok is not None:
-                return PlanReply.decode(reply.ok.payload)
-    raise RuntimeError(f"no reply on {keys.planner_plan(args.cell)} (is `overseer planner` running?)")
+        client = PlannerClient(session, args.cell)
+        return client.plan_raw(request.encode(), timeout=args.timeout or request.budget_s + 10.0)
 
 
 def _print(args, reply) -> None:
@@ -81,6 +76,7 @@ def _print(args, reply) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from services.common.protocol.planner import PlanRequest
+    from services.planner.client import PlannerUnreachable
     from services.planner.heightmap import MapError
     from services.planner.quiet import silence_leak_report
 
@@ -93,7 +89,12 @@ def run(args: argparse.Namespace) -> int:
     tmap = None
     try:
         if args.bus:
-            reply = _over_bus(args, request)
+            try:
+                reply = _over_bus(args, request)
+            except PlannerUnreachable:
+                raise
+            except Exception as exc:  # the bus could not be opened (bad endpoint, auth)
+                raise PlannerUnreachable(f"cannot use the bus: {type(exc).__name__}: {exc}") from None
             if args.png:
                 from services.planner.cli import load_map
                 tmap = load_map(args)
@@ -106,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
             ou.setLogLevel(ou.LOG_WARN)
             tmap = load_map(args)
             reply = answer(Planner(tmap), request)
-    except (MapError, RuntimeError) as exc:
+    except (MapError, PlannerUnreachable) as exc:
         print(f"overseer plan: {exc}", file=sys.stderr)
         return 1
     try:
