@@ -249,3 +249,36 @@ def test_a_journal_has_one_writer(tmp_path, model):
     j2 = Journal(path, "paper", model.digest)  # free again once the first is closed
     recover(Engine(model), j2)
     j2.close()
+
+
+def test_fast_submission_decoding_agrees_with_the_model():
+    """The hot-path decoder accepts only what EventSubmission accepts, to the same value."""
+    import msgpack
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from services.common.protocol.supervisor import EventSubmission
+    from services.common.wire import WireError
+    from services.supervisor.service import fast_submission
+
+    values = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.floats(),
+                       st.text(max_size=8), st.sampled_from(["request", "report"]), st.binary(max_size=4))
+    maps = st.one_of(
+        st.dictionaries(st.sampled_from(["v", "seq", "event", "kind", "data", "machine"]), values, max_size=6),
+        st.fixed_dictionaries({"seq": values, "event": values, "kind": values}, optional={"v": values}))
+
+    @settings(max_examples=150, deadline=None)
+    @given(maps)
+    def check(obj):
+        raw = msgpack.packb(obj, use_bin_type=True)
+        fast = fast_submission(raw)
+        try:
+            slow = EventSubmission.decode(raw)
+        except WireError:
+            slow = None
+        if fast is not None:
+            assert slow is not None and fast == slow and fast.model_dump() == slow.model_dump()
+
+    check()
+    good = msgpack.packb({"seq": 3, "event": 5, "kind": "request"})
+    assert fast_submission(good) == EventSubmission.decode(good)

@@ -346,7 +346,8 @@ class SupervisorService:
                 f"{self.cell!r}: {', '.join(self.model.machine_ids)}); submit on {prefix}<machine>", key)
         try:
             payload = query.payload
-            return key, machine, EventSubmission.decode(b"" if payload is None else payload.to_bytes())
+            raw = b"" if payload is None else payload.to_bytes()
+            return key, machine, fast_submission(raw) or EventSubmission.decode(raw)
         except WireError as exc:
             return key, None, self._refusal(machine, "bad_payload", str(exc), key)
 
@@ -389,6 +390,35 @@ class SupervisorService:
     def _publish_view(self) -> None:
         self._state_bytes = self.engine.view().encode()
         self._committed = (self.engine.supervisor_seq, self.engine.state)
+
+
+_FAST_KEYS = {"seq", "event", "kind"}
+_SEQ_MAX = EventSubmission.model_fields["seq"].metadata[1].le
+_EVENT_MAX = EventSubmission.model_fields["event"].metadata[1].le
+
+
+def fast_submission(raw: bytes) -> EventSubmission | None:
+    """The common, plainly valid submission without pydantic's validation (hot path).
+
+    Accepts only a strict subset of what `EventSubmission` accepts (exact types, no
+    `data`), built to the same value; anything else returns None and goes through the
+    full validation, which gives the precise reason for a refusal."""
+    if len(raw) > MAX_PAYLOAD or not raw:
+        return None
+    try:
+        obj = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception:
+        return None
+    if type(obj) is not dict:
+        return None
+    v = obj.pop("v", PROTOCOL_VERSION)
+    if obj.keys() != _FAST_KEYS or type(v) is not int or v != PROTOCOL_VERSION:
+        return None
+    seq, event, kind = obj["seq"], obj["event"], obj["kind"]
+    if (type(seq) is not int or not 1 <= seq <= _SEQ_MAX or type(event) is not int
+            or not 0 <= event <= _EVENT_MAX or kind not in ("request", "report")):
+        return None
+    return EventSubmission.model_construct(v=v, seq=seq, event=event, kind=kind, data=None)
 
 
 def log_entry_dict(model: CompiledModel, r: Record) -> dict[str, Any]:
