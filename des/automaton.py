@@ -194,9 +194,10 @@ class Automaton:
     def table(self) -> np.ndarray:
         """Dense successor table, shape (n_states, len(alphabet)), -1 where undefined.
 
-        Column j belongs to event ``alphabet[j]``.
+        Column j belongs to event ``alphabet[j]``. int32 (int64 beyond 2**31 states).
         """
-        tab = np.full((self.n_states, len(self.alphabet)), -1, dtype=np.int64)
+        dtype = np.int32 if self.n_states < 1 << 31 else np.int64
+        tab = np.full((self.n_states, len(self.alphabet)), -1, dtype=dtype)
         if self.n_transitions:
             cols = np.searchsorted(np.asarray(self.alphabet, dtype=np.int64),
                                    self.transitions[:, 1])
@@ -208,7 +209,7 @@ class Automaton:
         """Successor of every state under `event` (length n_states, -1 where undefined)."""
         j = self.event_index.get(int(event))
         if j is None:
-            return np.full(self.n_states, -1, dtype=np.int64)
+            return np.full(self.n_states, -1, dtype=self.table.dtype)
         return self.table[:, j]
 
     @cached_property
