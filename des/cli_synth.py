@@ -166,7 +166,7 @@ def _run(args) -> int:
         prog.start("explanations (replaying SUPCON on G x E)")
         explainer = Explainer(plant, spec, specs=cell.specs,
                               supervisor=sup if sup.n_states else None)
-        prog.done(f"{len(explainer.p.pairs)} product states")
+        prog.done(f"{explainer.n_product} product states")
 
     out = Path(args.out) if args.out else Path("out") / cell.name
     if spec.n_states <= EXPLAIN_LIMIT:

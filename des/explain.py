@@ -23,16 +23,18 @@ For an empty supervisor the same reasoning applies to the initial state, giving 
 shortest counterexample; `blocking_string` gives the shortest string into a blocking
 state of any automaton (a blocking specification, or G x E before control).
 
-Results carry event codes and names and print readably.  The replay is plain Python
-over the product's reachable part: meant for models a person reads (thousands to a
-few hundred thousand product states), not for the benchmark sizes.
+Results carry event codes and names and print readably.  The replay builds the
+product and the fixpoint on arrays; each explanation walks the product only as far as
+its witness (Python), so thousands of explanations per second on models a person reads.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Mapping
+
+import numpy as np
 
 from des.automaton import Automaton
 
@@ -140,20 +142,15 @@ class Explanation:
                 + f" (blocking).  Witness: {_fmt(self.codes)}")
 
 
-@dataclass
-class _Product:
-    pairs: list[tuple[int, int]] = field(default_factory=list)
-    succ: list[dict[int, int]] = field(default_factory=list)
-    marked: list[bool] = field(default_factory=list)
-    violations: list[list[int]] = field(default_factory=list)  # forbidden uncontrollable
-
-
 class Explainer:
     """Replays SUPCON(plant, spec) on G x E and explains its decisions.
 
     `specs` (optional): the specification components whose MEET is `spec`, by name, to
     say which one forbids an event.  `supervisor` (optional): the supervisor to explain;
     its states are matched to product states by the strings that reach them.
+
+    The product and the fixpoint are computed on arrays (des.meet, numpy); the queries
+    walk the product state by state, only as far as the witness they look for.
     """
 
     def __init__(self, plant: Automaton, spec: Automaton, *,
@@ -164,9 +161,8 @@ class Explainer:
         self.components = dict(specs or {})
         self.ctrl = set(plant.controllable) | (set(spec.controllable) - set(plant.alphabet))
         self.names = {**spec.event_names, **plant.event_names}
-        self.p = self._product()
-        self.reason: dict[int, tuple] = {}  # excluded product state -> reason
-        self.good = self._fixpoint()
+        self._product()
+        self._fixpoint()
         self.supervisor = supervisor
         self._sup_map: list[int] | None = None
 
@@ -174,96 +170,74 @@ class Explainer:
     def step(self, code: int) -> Step:
         return Step(int(code), self.names.get(int(code)), int(code) in self.ctrl)
 
-    def _plant_name(self, p: int) -> str | None:
-        g = self.p.pairs[p][0]
+    def _plant_name(self, q: int) -> str | None:
+        g = int(self.pairs[q, 0])
         if self.plant.state_names is not None:
             return self.plant.state_names[g]
         return f"plant state {g}"
 
-    @staticmethod
-    def _succ_dicts(a: Automaton) -> list[dict[int, int]]:
-        out: list[dict[int, int]] = [dict() for _ in range(a.n_states)]
-        for s, e, d in a.transitions:
-            out[int(s)][int(e)] = int(d)
-        return out
-
     # ------------------------------------------------------------ product
-    def _product(self) -> _Product:
-        p = _Product()
+    def _product(self) -> None:
+        """P = G x E (MEET: an event of G that E does not know cannot happen) and, for
+        each product state, the first uncontrollable event G allows but P does not."""
         G, E = self.plant, self.spec
         if not G.n_states or not E.n_states:
-            return p
-        gs, es = self._succ_dicts(G), self._succ_dicts(E)
-        self._gs = gs
-        gm, em = set(int(x) for x in G.marked), set(int(x) for x in E.marked)
-        index = {(G.initial, E.initial): 0}
-        p.pairs.append((G.initial, E.initial))
-        queue = deque([0])
-        while queue:
-            q = queue.popleft()
-            g, e = p.pairs[q]
-            succ: dict[int, int] = {}
-            viol: list[int] = []
-            for ev in sorted(gs[g]):
-                e2 = es[e].get(ev)
-                if e2 is None:
-                    if ev not in self.ctrl:
-                        viol.append(ev)
-                    continue
-                key = (gs[g][ev], e2)
-                if key not in index:
-                    index[key] = len(p.pairs)
-                    p.pairs.append(key)
-                    queue.append(index[key])
-                succ[ev] = index[key]
-            p.succ.append(succ)
-            p.violations.append(viol)
-            p.marked.append(g in gm and e in em)
-        return p
+            self.P = Automaton.empty()
+            self.pairs = np.zeros((0, 2), dtype=np.int64)
+            self.violation = np.zeros(0, dtype=np.int64)
+            return
+        from des.product import meet
 
-    def _fixpoint(self) -> set[int]:
-        """SUPCON's fixpoint on the product, remembering why each state went."""
-        p = self.p
-        n = len(p.pairs)
-        alive = [True] * n
-        pred: list[list[tuple[int, int]]] = [[] for _ in range(n)]
-        for q in range(n):
-            for ev, d in p.succ[q].items():
-                pred[d].append((q, ev))
-        queue = deque()
-        for q in range(n):
-            if p.violations[q]:
-                alive[q] = False
-                self.reason[q] = ("violation", p.violations[q][0])
-                queue.append(q)
+        self.P, self.pairs = meet(G, E, with_states=True)
+        n = self.P.n_states
+        viol = np.full(n, -1, dtype=np.int64)
+        g = self.pairs[:, 0]
+        for u in sorted(set(G.alphabet) - self.ctrl, reverse=True):  # lowest code wins
+            possible = G.successors(u)[g] >= 0
+            allowed = self.P.successors(u) >= 0
+            viol[possible & ~allowed] = u
+        self.violation = viol
+
+    @property
+    def n_product(self) -> int:
+        """Number of reachable states of G x E."""
+        return self.P.n_states
+
+    def _fixpoint(self) -> None:
+        """SUPCON's fixpoint on the product, remembering which states are causes.
+
+        `bad` ends as the excluded states; among them `self.violation >= 0` (an
+        uncontrollable event E forbids) and `self.blocked` (no marked state reachable
+        among the states still in when it was excluded) are the causes; every other
+        excluded state has an uncontrollable transition into an excluded state.
+        """
+        P = self.P
+        n = P.n_states
+        src, ev, dst = (P.transitions[:, k] for k in range(3))
+        unc = ~np.isin(ev, np.fromiter(self.ctrl, dtype=np.int64, count=len(self.ctrl)))
+        back_unc = _csr(n, dst[unc], src[unc])
+        back_all = _csr(n, dst, src)
+        bad = self.violation >= 0
+        blocked = np.zeros(n, dtype=bool)
         while True:
-            # uncontrollable closure: a state that can be pushed out is out
-            while queue:
-                d = queue.popleft()
-                for q, ev in pred[d]:
-                    if alive[q] and ev not in self.ctrl:
-                        alive[q] = False
-                        self.reason[q] = ("uncontrollable", ev, d)
-                        queue.append(q)
-            # nonblocking: states that cannot reach a marked state among the living
-            co = [False] * n
-            back = deque(q for q in range(n) if alive[q] and p.marked[q])
-            for q in back:
-                co[q] = True
-            while back:
-                d = back.popleft()
-                for q, _ in pred[d]:
-                    if alive[q] and not co[q]:
-                        co[q] = True
-                        back.append(q)
-            newly = [q for q in range(n) if alive[q] and not co[q]]
-            if not newly:
+            bad = _closure(back_unc, bad)
+            co = _closure(back_all, P.marked_mask & ~bad, allowed=~bad)
+            newly = ~bad & ~co
+            if not newly.any():
                 break
-            for q in newly:
-                alive[q] = False
-                self.reason[q] = ("blocking",)
-                queue.append(q)
-        return {q for q in range(n) if alive[q]} if n and alive[0] else set()
+            blocked |= newly
+            bad |= newly
+        self.bad = bad
+        self.blocked = blocked
+        self._fwd = _csr(n, src, dst, ev)
+        self._fwd_unc = _csr(n, src[unc], dst[unc], ev[unc])
+
+    @property
+    def good(self) -> frozenset:
+        """Product states SUPCON keeps (empty when the initial state is excluded)."""
+        if not self.P.n_states or self.bad[0]:
+            return frozenset()
+        return frozenset(np.flatnonzero(~self.bad).tolist())
 
     # ------------------------------------------------------- supervisor map
     def _map_supervisor(self) -> list[int]:
@@ -273,26 +247,25 @@ class Explainer:
         S = self.supervisor
         if S is None:
             raise ValueError("no supervisor given to explain")
-        ss = self._succ_dicts(S)
         m = [-1] * S.n_states
         parent: list[tuple[int, int] | None] = [None] * S.n_states
-        if S.n_states and self.p.pairs:
+        if S.n_states and self.P.n_states:
             m[S.initial] = 0
             queue = deque([S.initial])
+            rows = S.transitions.tolist()
+            ptr = S.indptr.tolist()
             while queue:
                 x = queue.popleft()
-                for ev in sorted(ss[x]):
-                    y = ss[x][ev]
-                    q = self.p.succ[m[x]].get(ev)
+                for _, e, y in rows[ptr[x]:ptr[x + 1]]:
+                    q = self.P.next_state(m[x], e)
                     if q is None:
-                        raise ValueError(f"the supervisor's event {ev} in state {x} is not in "
+                        raise ValueError(f"the supervisor's event {e} in state {x} is not in "
                                          f"L(G) ∩ L(E): not a supervisor of this plant/spec")
                     if m[y] < 0:
                         m[y] = q
-                        parent[y] = (x, ev)
+                        parent[y] = (x, e)
                         queue.append(y)
         self._sup_map = m
-        self._sup_succ = ss
         self._sup_parent = parent
         return m
 
@@ -310,9 +283,9 @@ class Explainer:
     def disabled(self, state: int) -> list[int]:
         """Controllable events the plant allows in supervisor `state` but it disables."""
         m = self._map_supervisor()
-        g = self.p.pairs[m[state]][0]
-        return [ev for ev in sorted(self._gs[g])
-                if ev in self.ctrl and ev not in self._sup_succ[state]]
+        g = int(self.pairs[m[state], 0])
+        allowed = set(self.supervisor.enabled(state))
+        return [ev for ev in self.plant.enabled(g) if ev in self.ctrl and ev not in allowed]
 
     def control_data(self) -> dict[int, list[int]]:
         """TCT's CONDAT: supervisor state -> disabled controllable events (non-empty)."""
@@ -331,20 +304,20 @@ class Explainer:
             raise ValueError(f"supervisor state {state} out of range 0..{len(m) - 1}")
         event = int(event)
         q = m[state]
-        g = self.p.pairs[q][0]
-        if event not in self._gs[g]:
+        g = int(self.pairs[q, 0])
+        if self.plant.next_state(g, event) is None:
             raise ValueError(f"the plant cannot do event {event} in supervisor state {state} "
                              f"({self._plant_name(q)}): nothing to disable")
-        if event in self._sup_succ[state]:
+        if self.supervisor.next_state(state, event) is not None:
             raise ValueError(f"event {event} is enabled in supervisor state {state}")
         prefix = self._prefix(state)
         steps = tuple(self.step(e) for e in prefix)
-        nxt = self.p.succ[q].get(event)
+        nxt = self.P.next_state(q, event)
         if nxt is None:
             return Explanation("spec", state, self.step(event), steps,
                                specs=self._blame(prefix, event),
                                end_state=self._plant_name(q))
-        if nxt in self.good:
+        if not self.bad[nxt]:
             return Explanation("allowed", state, self.step(event), steps,
                                end_state=self._plant_name(nxt))
         kind, string, end = self._witness(nxt)
@@ -360,9 +333,9 @@ class Explainer:
 
     def empty(self) -> Explanation | None:
         """Why SUPCON(G, E) is empty (a shortest counterexample); None if it is not."""
-        if self.good:
+        if self.P.n_states and not self.bad[0]:
             return None
-        if not self.p.pairs:
+        if not self.P.n_states:
             return Explanation("blocking", None, None, absolute=True,
                                end_state="the plant or the specification has no states")
         kind, string, end = self._witness(0)
@@ -375,24 +348,25 @@ class Explainer:
 
         None when G x E is nonblocking (the specification never blocks the plant).
         """
-        path = _blocking(len(self.p.pairs), 0, self.p.succ, self.p.marked)
-        return None if path is None else [self.step(e) for e in path]
+        path = blocking_string(self.P)
+        return None if path is None else [self.step(s.code) for s in path]
 
     # ------------------------------------------------------------ internals
     def _witness(self, start: int):
         """Shortest uncontrollable string from an excluded state to its cause."""
+        ptr, nbr, lab = self._fwd_unc
         parent: dict[int, tuple[int, int] | None] = {start: None}
         queue = deque([start])
         found = None
         while queue:
             q = queue.popleft()
-            r = self.reason.get(q)
-            if r is not None and r[0] in ("violation", "blocking"):
+            if self.violation[q] >= 0 or self.blocked[q]:
                 found = q
                 break
-            for ev, d in sorted(self.p.succ[q].items()):
-                if ev not in self.ctrl and d not in self.good and d not in parent:
-                    parent[d] = (q, ev)
+            for k in range(ptr[q], ptr[q + 1]):
+                d = int(nbr[k])
+                if self.bad[d] and d not in parent:
+                    parent[d] = (q, int(lab[k]))
                     queue.append(d)
         if found is None:  # cannot happen for an excluded state; be explicit if it does
             raise RuntimeError(f"no cause found for excluded product state {start}")
@@ -403,25 +377,18 @@ class Explainer:
             string.append(ev)
             cur = q
         string.reverse()
-        r = self.reason[found]
-        if r[0] == "violation":
-            return "violation", string + [r[1]], found
+        if self.violation[found] >= 0:
+            return "violation", string + [int(self.violation[found])], found
         return "blocking", string, found
 
     def _absolute(self, q: int, kind: str) -> bool:
+        """Blocking with no marked state reachable at all from `q` in G x E."""
         if kind != "blocking":
             return False
-        seen = {q}
-        queue = deque([q])
-        while queue:
-            x = queue.popleft()
-            if self.p.marked[x]:
-                return False
-            for d in self.p.succ[x].values():
-                if d not in seen:
-                    seen.add(d)
-                    queue.append(d)
-        return True
+        seeds = np.zeros(self.P.n_states, dtype=bool)
+        seeds[q] = True
+        ptr, nbr, _ = self._fwd
+        return not (_closure((ptr, nbr), seeds) & self.P.marked_mask).any()
 
     def _blame(self, string: list[int], event: int) -> tuple[str, ...]:
         """The specification components that do not allow `event` after `string`."""
@@ -441,6 +408,36 @@ class Explainer:
             if ok and comp.next_state(s, event) is None:
                 out.append(name)
         return tuple(out)
+
+
+def _csr(n: int, src: np.ndarray, dst: np.ndarray, labels: np.ndarray | None = None):
+    """Adjacency of `n` nodes as (indptr, neighbours[, labels]), sorted by source."""
+    order = np.argsort(src, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=n), out=ptr[1:])
+    if labels is None:
+        return ptr, dst[order]
+    return ptr, dst[order], labels[order]
+
+
+def _closure(adj, seeds: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
+    """Nodes reachable from the `seeds` mask along `adj` (staying in `allowed`)."""
+    ptr, nbr = adj[0], adj[1]
+    seen = seeds.copy()
+    frontier = np.flatnonzero(seen)
+    while frontier.size:
+        starts, ends = ptr[frontier], ptr[frontier + 1]
+        lens = ends - starts
+        if not lens.sum():
+            break
+        idx = np.repeat(starts - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
+        cand = np.unique(nbr[idx])
+        cand = cand[~seen[cand]]
+        if allowed is not None:
+            cand = cand[allowed[cand]]
+        seen[cand] = True
+        frontier = cand
+    return seen
 
 
 def _blocking(n: int, init: int, succ: list[dict[int, int]], marked: list[bool]):
