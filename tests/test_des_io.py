@@ -182,6 +182,8 @@ def test_ads_errors_have_line_numbers(edit, words, line, tmp_path):
 
 # ---------------------------------------------------- TCT (pitct/libtct) compatibility
 pitct = pytest.importorskip("pitct")
+# pitct warns when states without transitions make `size` exceed the largest state used
+no_size_warning = pytest.mark.filterwarnings("ignore:Too many number of state")
 
 
 @pytest.fixture(scope="module")
@@ -207,6 +209,7 @@ def test_tct_reads_what_we_write(tct, a):
     assert (pitct.statenum("OURS"), pitct.transnum("OURS")) == (a.n_states, a.n_transitions)
 
 
+@no_size_warning
 @settings(max_examples=40, deadline=None)
 @given(automata(names=False), automata(names=False))
 def test_we_read_what_tct_writes(tct, a, b):
