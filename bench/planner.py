@@ -14,7 +14,12 @@ SE(2) problem), searched two ways:
 The shorter smoothed length of the two is the reference of the ratio (the raw 8-connected
 A* length is printed too: it overestimates the Euclidean shortest path by up to ~8 %).
 
-Targets (issue 7): plan time p50 < 0.5 s, length within 10 % of the reference.
+Every run plans from scratch (new OMPL space, problem and BIT* instance); the runs are
+done twice: "cold" drops the planner's cached Dijkstra tree of the goal before each run
+(a goal never asked for before), "warm" keeps it (a service asked for the same goal again).
+
+Targets (issue 7), judged on the cold runs: plan time p50 < 0.5 s, length within 10 % of
+the reference, a path in every run.
 
     overseer bench planner                 # 20 runs, budget 1 s
     overseer bench planner --runs 50 --budget 0.5
@@ -23,6 +28,7 @@ Targets (issue 7): plan time p50 < 0.5 s, length within 10 % of the reference.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -95,25 +101,50 @@ def main(argv=None) -> int:
           f"{ref_dij['smoothed_length']:.3f} m  ({t_dij * 1e3:.0f} ms)")
     print(f"  reference length = {ref_len:.3f} m (the shorter smoothed one); planner setup {t_setup * 1e3:.0f} ms")
 
-    print(f"\n{'run':>3} {'ok':>3} {'plan s':>7} {'solve s':>7} {'length m':>9} {'ratio':>6} {'waypoints':>9}")
-    times, ratios, fails = [], [], 0
-    for k in range(args.runs):
-        r = planner.plan(start, goal, args.budget)
-        times.append(r.plan_s)
-        if r.ok:
-            ratios.append(r.length / ref_len)
-            print(f"{k + 1:3d} {'yes':>3} {r.plan_s:7.3f} {r.solve_s:7.3f} {r.length:9.3f} {r.length / ref_len:6.3f} "
-                  f"{len(r.waypoints):9d}", flush=True)
-        else:
-            fails += 1
-            print(f"{k + 1:3d} {'no':>3} {r.plan_s:7.3f} {r.solve_s:7.3f}   {r.reason}", flush=True)
+    results = {}
+    for mode in ("cold", "warm"):
+        # cold: the planner's per-goal Dijkstra tree is dropped before every run (a new
+        # goal); warm: kept, as in a service asked for the same goal again
+        print(f"\n{mode}: {args.runs} runs, budget {args.budget} s")
+        print(f"{'run':>3} {'ok':>3} {'plan s':>7} {'solve s':>7} {'length m':>9} {'ratio':>6} {'waypoints':>9}")
+        times, ratios, fails, phases = [], [], 0, []
+        for k in range(args.runs):
+            if mode == "cold":
+                planner.graph.forget()
+            r = planner.plan(start, goal, args.budget)
+            times.append(r.plan_s)
+            if r.ok:
+                phases.append(r.timings)
+                ratios.append(r.length / ref_len)
+                print(f"{k + 1:3d} {'yes':>3} {r.plan_s:7.3f} {r.solve_s:7.3f} {r.length:9.3f} "
+                      f"{r.length / ref_len:6.3f} {len(r.waypoints):9d}", flush=True)
+            else:
+                fails += 1
+                print(f"{k + 1:3d} {'no':>3} {r.plan_s:7.3f} {r.solve_s:7.3f}   {r.reason}", flush=True)
+        results[mode] = (times, ratios, fails, phases)
 
+    print()
+    for mode, (times, ratios, fails, phases) in results.items():
+        print(f"{mode}: plan time p50 {statistics.median(times):.3f} s, p90 {percentile(times, 90):.3f} s, "
+              f"max {max(times):.3f} s; ", end="")
+        if ratios:
+            print(f"length / reference median {statistics.median(ratios):.3f}, max {max(ratios):.3f}; "
+                  f"{fails} of {args.runs} without a path")
+            print("  median per phase: " + ", ".join(
+                f"{k} {statistics.median(p.get(k, 0.0) for p in phases) * 1e3:.0f} ms"
+                for k in ("checks", "reference", "setup", "solve", "simplify", "post")))
+        else:
+            print(f"no path in {args.runs} runs")
+    print(f"targets (judged on the cold runs): p50 < {TARGET_P50_S} s, length <= {TARGET_RATIO:.2f} x reference, "
+          "no run without a path")
+    times, ratios, fails, _ = results["cold"]
     p50 = statistics.median(times)
-    print(f"\nplan time: p50 {p50:.3f} s, p90 {percentile(times, 90):.3f} s, max {max(times):.3f} s "
-          f"(budget {args.budget} s; target p50 < {TARGET_P50_S} s)")
-    if ratios:
-        print(f"length / reference: median {statistics.median(ratios):.3f}, max {max(ratios):.3f} "
-              f"(target <= {TARGET_RATIO:.2f}); {fails} of {args.runs} runs without a path")
+    try:
+        load = os.getloadavg()[0]
+        print(f"machine: {os.cpu_count()} cores, load average {load:.1f} during the run"
+              + (" (loaded: times are inflated)" if load > (os.cpu_count() or 1) else ""))
+    except OSError:
+        pass
     ok = fails == 0 and p50 < TARGET_P50_S and ratios and max(ratios) <= TARGET_RATIO
     print("targets met" if ok else "TARGETS MISSED")
     return 0 if ok else 1

@@ -68,6 +68,8 @@ class PlanResult:
     plan_s: float = 0.0          # wall time of the whole query
     solve_s: float = 0.0         # of which inside OMPL's solve
     reference_length: float = 0.0  # the any-angle grid lower bound used to stop early
+    #: wall time per phase: checks, reference, setup, solve, simplify, post
+    timings: dict[str, float] = field(default_factory=dict)
 
     @classmethod
     def failure(cls, code: str, detail: str, t0: float) -> "PlanResult":
@@ -236,8 +238,12 @@ class Planner:
                                              f"to goal ({goal[0]:.2f}, {goal[1]:.2f}) on the map "
                                              "(walls, drops or steps higher than "
                                              f"{m.params.robot.climb:.2f} m in between)")
+        tm = {"checks": time.perf_counter() - t0}
+        t_ref = time.perf_counter()
         ref = reference.shortest(m, start[:2], goal[:2], self.graph)
         ref_len = ref["smoothed_length"] if ref else 0.0
+        tm["reference"] = time.perf_counter() - t_ref
+        t_setup = time.perf_counter()
 
         space = ob.SE2StateSpace()
         bounds = ob.RealVectorBounds(2)
@@ -292,8 +298,10 @@ class Planner:
         # shortest; stop once it is within good_enough of the planar reference or when the
         # budget is spent (BIT* keeps its graph between solve calls, so slicing loses nothing)
         simp = og.PathSimplifier(si, goals, obj)
+        tm["setup"] = time.perf_counter() - t_setup
         deadline = t0 + budget_s
         best, best_len, solve_s, seen_cost = None, math.inf, 0.0, math.inf
+        simplify_s = 0.0
         while True:
             left = deadline - time.perf_counter()
             if left <= 0:
@@ -308,8 +316,10 @@ class Planner:
             if cost >= seen_cost - 1e-9:
                 continue  # nothing new since the last slice
             seen_cost = cost
+            t_simp = time.perf_counter()
             cand = og.PathGeometric(raw)
             simp.simplify(cand, max(0.0, min(self.simplify_s, deadline - time.perf_counter())))
+            simplify_s += time.perf_counter() - t_simp
             poses = [(st.getX(), st.getY(), st.getYaw()) for st in cand.getStates()]
             plen = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(poses, poses[1:]))
             if plen < best_len:
@@ -320,6 +330,8 @@ class Planner:
         if best is None:
             raise PlanFailure("timeout", f"no path found within the budget of {budget_s:.3g} s")
         poses = best
+        tm["solve"], tm["simplify"] = solve_s, simplify_s
+        t_post = time.perf_counter()
         waypoints = self._face_travel(self._densify(poses), keep_goal_yaw=goal[2] is not None)
         # final check of what we hand out (the simplifier works through our validators, so
         # this never fails unless something is wrong with them)
@@ -327,8 +339,9 @@ class Planner:
             if not self.motion_valid((a.x, a.y, a.yaw), (b.x, b.y, b.yaw)):
                 raise PlanFailure("internal", "the simplified path failed its final check")
         length = float(sum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(waypoints, waypoints[1:])))
+        tm["post"] = time.perf_counter() - t_post
         return PlanResult(ok=True, waypoints=waypoints, length=length, plan_s=time.perf_counter() - t0,
-                          solve_s=solve_s, reference_length=ref_len)
+                          solve_s=solve_s, reference_length=ref_len, timings=tm)
 
     def _face_travel(self, wps: list[Waypoint], keep_goal_yaw: bool, max_rounds: int = 60) -> list[Waypoint]:
         """Choose the yaw of every inner waypoint so the robot faces its direction of travel

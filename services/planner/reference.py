@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections import OrderedDict
 
 import numpy as np
 from scipy import ndimage
@@ -77,17 +78,27 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> li
 
 
 def line_of_sight(free: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
-    """All cells a straight segment between two cell centres passes are free (supercover
-    sampling at a quarter cell)."""
+    """All cells a straight segment between two cell centres passes are free (sampled at a
+    quarter cell, with the cells on both sides where it runs along a cell boundary)."""
     (j0, i0), (j1, i1) = a, b
-    n = int(4 * max(abs(j1 - j0), abs(i1 - i0))) + 1
-    t = np.linspace(0.0, 1.0, n + 1)
-    jj = j0 + (j1 - j0) * t
-    ii = i0 + (i1 - i0) * t
-    # the cells on both sides when the line runs along a cell boundary
-    js = np.concatenate([np.floor(jj + 0.5 - 1e-9), np.ceil(jj - 0.5 + 1e-9)]).astype(int)
-    is_ = np.concatenate([np.floor(ii + 0.5 - 1e-9), np.ceil(ii - 0.5 + 1e-9)]).astype(int)
-    return bool(free[js, is_].all())
+    n = 4 * max(abs(j1 - j0), abs(i1 - i0)) + 1
+    t = _steps(n)
+    jj = (j0 + 0.5) + (j1 - j0) * t
+    ii = (i0 + 0.5) + (i1 - i0) * t
+    lo_j, hi_j = np.floor(jj - 1e-9).astype(np.int64), np.floor(jj + 1e-9).astype(np.int64)
+    lo_i, hi_i = np.floor(ii - 1e-9).astype(np.int64), np.floor(ii + 1e-9).astype(np.int64)
+    return bool(free[lo_j, lo_i].all() and free[hi_j, hi_i].all()
+                and free[lo_j, hi_i].all() and free[hi_j, lo_i].all())
+
+
+_STEPS: dict[int, np.ndarray] = {}
+
+
+def _steps(n: int) -> np.ndarray:
+    t = _STEPS.get(n)
+    if t is None:
+        t = _STEPS[n] = np.linspace(0.0, 1.0, n + 1)
+    return t
 
 
 def smooth(free: np.ndarray, cells: list[tuple[int, int]], passes: int = 3) -> list[tuple[int, int]]:
@@ -98,12 +109,23 @@ def smooth(free: np.ndarray, cells: list[tuple[int, int]], passes: int = 3) -> l
         return list(cells)
     keep = [0]
     k = 0
-    while k < len(cells) - 1:
-        far = k + 1
-        while far + 1 < len(cells) and line_of_sight(free, cells[k], cells[far + 1]):
-            far += 1
-        keep.append(far)
-        k = far
+    last = len(cells) - 1
+    while k < last:
+        # the furthest visible path cell, found by galloping then bisecting (visibility is
+        # nearly monotone along a shortest grid path; the sliding passes below fix the rest)
+        lo, step = k + 1, 1
+        while lo + step <= last and line_of_sight(free, cells[k], cells[lo + step]):
+            lo += step
+            step *= 2
+        hi = min(lo + step, last + 1)  # first index known (or assumed) not visible
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if line_of_sight(free, cells[k], cells[mid]):
+                lo = mid
+            else:
+                hi = mid
+        keep.append(lo)
+        k = lo
     pts = np.asarray(cells, float)
     for _ in range(passes):
         moved = False
@@ -144,8 +166,10 @@ class GridGraph:
     fast shortest paths with scipy's Dijkstra (a grid path at most ~3 % longer than the
     Euclidean shortest, against ~8 % for the 8-connected `astar`; ~100x faster)."""
 
-    def __init__(self, tmap: TraversabilityMap):
+    def __init__(self, tmap: TraversabilityMap, max_goals: int = 8):
         self.map = tmap
+        self.max_goals = max_goals
+        self._fields: OrderedDict[int, np.ndarray] = OrderedDict()
         self.free = free = tmap.free_any_yaw()
         ny, nx = free.shape
         self.index = np.full(free.shape, -1, np.int64)
@@ -175,16 +199,30 @@ class GridGraph:
                                 shape=(n, n))
 
     def cell_path(self, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]] | None:
+        """Shortest 16-connected cell path.  Dijkstra runs FROM THE GOAL and its predecessor
+        tree is kept for the last few goals (robots ask for the same places again and
+        again), so a repeated goal costs only the walk along the tree."""
         s, g = int(self.index[start]), int(self.index[goal])
         if s < 0 or g < 0:
             return None
-        dist, pred = dijkstra(self.graph, directed=True, indices=s, return_predecessors=True)
-        if not np.isfinite(dist[g]):
+        pred = self._fields.get(g)
+        if pred is None:
+            dist, pred = dijkstra(self.graph, directed=True, indices=g, return_predecessors=True)
+            self._fields[g] = pred
+            while len(self._fields) > self.max_goals:
+                self._fields.popitem(last=False)
+        else:
+            self._fields.move_to_end(g)
+        if s != g and pred[s] < 0:
             return None
-        path = [g]
-        while path[-1] != s:
+        path = [s]
+        while path[-1] != g:
             path.append(int(pred[path[-1]]))
-        return [tuple(int(v) for v in self.cells[k]) for k in reversed(path)]
+        return [tuple(int(v) for v in self.cells[k]) for k in path]
+
+    def forget(self) -> None:
+        """Drop the cached goal trees (benchmarks measure the cold case with this)."""
+        self._fields.clear()
 
 
 def shortest(tmap: TraversabilityMap, start_xy, goal_xy, graph: GridGraph | None = None) -> dict | None:
