@@ -136,6 +136,14 @@ def test_ads_reads_a_tct_template():
     assert a.controllable == (11, 13)  # TCT: odd codes
 
 
+def test_ads_file_round_trip(tmp_path):
+    a = des.Automaton(3, [(0, 1, 1), (1, 2, 2), (2, 3, 0)], marked=[0], name="M1",
+                      event_names={1: "go"}, state_names=["idle", "busy", "down"])
+    b = read_ads(write_ads(a, tmp_path / "M1.ADS"))
+    assert b == a and b.name == "M1" and b.event_names == {1: "go"}
+    assert b.state_names == ["idle", "busy", "down"]
+
+
 def test_ads_star_marks_all_states():
     a = parse_ads(TCT_TEMPLATE.replace("\n0\n\nVocal", "\n*\n\nVocal"))
     assert list(a.marked) == [0, 1, 2]
