@@ -95,7 +95,10 @@ def test_conveyor_credentials_cannot_submit_as_first_task(secure_router, model, 
             published = []
             sub = conv.declare_subscriber(keys.supervisor_state("paper"),
                                           lambda smp: published.append(SupervisorState.decode(smp.payload)))
-            time.sleep(0.3)
+            deadline = time.monotonic() + 10  # the supervisor learns of the subscriber through the ACL
+            while not sup.service._pub_state.matching_status:
+                assert time.monotonic() < deadline, "the state subscriber never matched"
+                time.sleep(0.05)
             # as itself, the conveyor is heard (19 is simply not enabled yet)
             d = c_conv.submit("conveyor", 19, seq=1)
             assert d.code == "disabled"

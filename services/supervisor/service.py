@@ -153,14 +153,10 @@ class SupervisorService:
             time.sleep(0.2)
 
     def stop(self) -> None:
-        for d in reversed(self._decls):
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decls.clear()
+        # first the decision thread (it still publishes), then the declarations
         if self._thread is not None:
-            self._stopping = True
+            with self._lock:
+                self._stopping = True
             deadline = time.monotonic() + 10
             while self._thread.is_alive() and time.monotonic() < deadline:
                 try:  # wake the decision thread, blocked on the channel
@@ -173,6 +169,12 @@ class SupervisorService:
                 self._wakeup.undeclare()
             except Exception:
                 pass
+        for d in reversed(self._decls):
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        self._decls.clear()
         self.journal.close()
         self.stopped.set()
 
@@ -382,10 +384,13 @@ class SupervisorService:
         for q, key, payload in replies:
             send(q, key, payload, express)
         if records:
-            put = self._pub_log.put
-            for r in records:
-                put(self._log_bytes(r))
-            self._pub_state.put(self._state_bytes)
+            try:  # committed and answered: a failed publication is not a failed decision
+                put = self._pub_log.put
+                for r in records:
+                    put(self._log_bytes(r))
+                self._pub_state.put(self._state_bytes)
+            except Exception as exc:
+                log.warning("publication failed: %s", exc)
 
     def _publish_view(self) -> None:
         self._state_bytes = self.engine.view().encode()
