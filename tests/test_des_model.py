@@ -104,6 +104,7 @@ def test_found_relative_to_the_package_not_the_cwd(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert load_cell("paper").plant().n_states == 60
     assert load_cell(str(PAPER)).name == "paper"
+    assert load_cell("models/paper.toml").path == PAPER  # repo-relative from anywhere
 
 
 def test_nominal_default_without_declaration(tmp_path):
