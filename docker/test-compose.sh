@@ -9,14 +9,16 @@
 #   3. an event submitted from another container is accepted by the supervisor;
 #   4. SIGKILL of the supervisor's process: `restart: unless-stopped` brings it back,
 #      and the journal on the `journal` volume gives it the same state and seq;
-#   5. with every machine present: `deliver` runs one delivery and event 13 is accepted.
+#   5. with every machine present: a delivery (`overseer deliver` from the host, on the
+#      router's container address; asked again after a failure branch) ends in event 13.
 #
 #   docker/test-compose.sh            env: KEEP=1 (leave the project up), DELIVERY_TIMEOUT
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export OVERSEER_IMAGE=${OVERSEER_IMAGE:-overseer:local}
 PROJECT=${PROJECT:-overseerci$$}
-DELIVERY_TIMEOUT=${DELIVERY_TIMEOUT:-900}
+DELIVERY_TIMEOUT=${DELIVERY_TIMEOUT:-420}
+export OVERSEER_RATE=${OVERSEER_RATE:-max}  # the physics containers' speed (compose.yaml)
 T0=$(date +%s)
 started_dockerd=""
 fail() { echo "test-compose: FAIL: $*" >&2; exit 1; }
@@ -88,20 +90,23 @@ for s in "${services[@]}"; do
 done
 
 if [ "$machines_ok" = 1 ]; then
-  step "every machine is there: starting the delivery (deliver)"
-  dc up -d deliver >/dev/null 2>&1 || fail "deliver did not start"
-  ok=""
-  for _ in $(seq 1 $(( DELIVERY_TIMEOUT / 5 ))); do
-    if probe python -c "
-from services.common.session import BusOptions, open_session
-from services.supervisor.client import SupervisorClient
-with open_session(BusOptions(connect=['tcp/router:7447'])) as s:
-    c = SupervisorClient(s, 'paper'); es = c.log(since=0); c.close()
-print(' '.join(str(e.event) for e in es)); raise SystemExit(0 if any(e.event == 13 for e in es) else 3)
-" 2>/dev/null | tail -1 | sed 's/^/test-compose: events: /'; [ "${PIPESTATUS[0]}" = 0 ]; then ok=1; break; fi
-    sleep 5
-  done
-  [ -n "$ok" ] || fail "no delivery (event 13) within $DELIVERY_TIMEOUT s"
+  step "every machine is there: one delivery (overseer deliver from the host, again after a failure branch)"
+  .venv/bin/python - "$PROJECT" "$DELIVERY_TIMEOUT" <<'EOF' || fail "no delivery (event 13) within $DELIVERY_TIMEOUT s"
+import sys, time
+from services.bringup.compose_cell import ComposeCell
+cell = ComposeCell("paper", "out/compose", project=sys.argv[1], keep=True,
+                   notify=lambda m: print("test-compose:", m, flush=True))
+cell.show_events = True
+cell.attach()
+t0 = time.monotonic()
+try:
+    cell.deliver()
+    ok = cell.wait_delivered(float(sys.argv[2]))
+finally:
+    cell.close()
+print(f"test-compose: {'delivered' if ok else 'NOT delivered'} after {time.monotonic() - t0:.0f} s", flush=True)
+sys.exit(0 if ok else 1)
+EOF
   step "delivered: event 13 accepted"
 else
   step "machines missing (need conveyor, first_task, second_task): no delivery; checking the supervisor by hand"

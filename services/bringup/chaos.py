@@ -29,6 +29,7 @@ from typing import Callable
 import msgpack
 
 from services.bringup import checks
+from services.bringup.cell import ORDER
 from services.bringup.up import Bringup, BringupError, Options
 from services.common import keys
 from services.common.protocol.supervisor import LogEntry
@@ -38,7 +39,7 @@ KILL_TRIGGERS = (1, 3, 5, 19, 7, 21, 9, 11)
 #: fault branches: name -> (trigger event, fault kind, expected failure event, delay range in sim s)
 FAULTS = {
     "first": (1, "push_robot", 0, (0.5, 2.0)),
-    "box": (19, "knock_box", 2, (0.1, 0.5)),
+    "box": (19, "knock_box", 2, (1.0, 4.0)),  # not at once: a belt that starts without a box spawns one
     "second": (9, "push_robot", 4, (0.5, 2.0)),
 }
 DEFAULT_KILL = ("supervisor", "planner", "conveyor", "first_task", "second_task")
@@ -128,8 +129,10 @@ class Plan:
     """This trial's kills and fault, fired by the accepted events as they stream in."""
 
     def __init__(self, rng: random.Random, opts: ChaosOptions, index: int, kill: Callable[[str], bool],
-                 inject: Callable[[str], str | None], say: Callable[[str], None], time_scale: float):
+                 inject: Callable[[str], str | None], say: Callable[[str], None], time_scale: float,
+                 sim_now: Callable[[], float | None] | None = None):
         self.rng, self.kill_fn, self.inject_fn, self.say = rng, kill, inject, say
+        self.sim_now = sim_now or (lambda: None)
         self.kills: list[str] = []
         self.faults: list[str] = []
         self.time_scale = time_scale
@@ -152,13 +155,30 @@ class Plan:
             trigger, kind, _, (lo, hi) = FAULTS[self.fault]
             if e.event == trigger:
                 self._fired.add(("fault", 0))
-                self._later(self.rng.uniform(lo, hi) * self.time_scale, lambda: self._inject(kind))
+                self._after_sim(self.rng.uniform(lo, hi), lambda: self._inject(kind))
 
     def _later(self, delay: float, fn) -> None:
         t = threading.Timer(delay, fn)
         t.daemon = True
         self._timers.append(t)
         t.start()
+
+    def _after_sim(self, seconds: float, fn) -> None:
+        """Run `fn` once `seconds` of simulation time have passed (wall time scaled if no clock)."""
+        t0 = self.sim_now()
+        if t0 is None:
+            self._later(seconds * self.time_scale, fn)
+            return
+
+        def wait():
+            deadline = time.monotonic() + 60 + seconds * 10
+            while not self._stopped and time.monotonic() < deadline:
+                now = self.sim_now()
+                if now is not None and now - t0 >= seconds:
+                    fn()
+                    return
+                time.sleep(0.01)
+        threading.Thread(target=wait, name="chaos-fault", daemon=True).start()
 
     def _kill(self, service: str, after: int) -> None:
         if self._stopped:
@@ -231,8 +251,9 @@ def run_trial(index: int, opts: ChaosOptions, say: Callable[[str], None]) -> Tri
         from services.bringup.compose_cell import ComposeCell
         up = ComposeCell(opts.cell, out, rate=opts.rate, notify=say, project=f"overseerchaos{index}")
     else:
-        up = Bringup(Options(cell=opts.cell, rate=opts.rate, out=out, snapshots=False, quiet=not opts.verbose),
-                     notify=say)
+        services = [n for n in ORDER if n not in ("router", "dashboard")]  # the cell, without viewers
+        up = Bringup(Options(cell=opts.cell, rate=opts.rate, out=out, snapshots=False, quiet=not opts.verbose,
+                             services=services), notify=say)
     t0 = time.monotonic()
     error, delivered, plan, recorder = "", False, None, None
     observed: list[LogEntry] = []
@@ -245,7 +266,7 @@ def run_trial(index: int, opts: ChaosOptions, say: Callable[[str], None]) -> Tri
         up.wait_ready()
         recorder = CommandRecorder(up.session, opts.cell).start()
         plan = Plan(rng, opts, index, kill=up.kill, inject=lambda k: inject_fault(up.session, opts.cell, k),
-                    say=say, time_scale=_time_scale(opts.rate))
+                    say=say, time_scale=_time_scale(opts.rate), sim_now=lambda: up.watcher.sim_time)
         up.listeners.append(plan.on_entry)
         up.deliver()
         delivered = up.wait_delivered(opts.trial_timeout)

@@ -21,7 +21,7 @@ from typing import Callable
 
 from services.bringup import checks
 from services.bringup.cell import cell_services
-from services.bringup.up import BringupError
+from services.bringup.up import BringupError, redeliver_after_failure
 from services.bringup.watch import BusWatcher
 from services.common.protocol.supervisor import LogEntry
 from services.common.session import BusOptions, open_session, wait_for_port
@@ -41,10 +41,10 @@ def compose_command() -> list[str]:
 
 class ComposeCell:
     def __init__(self, cell: str, out: str | os.PathLike, *, rate: str = "1", notify: Callable[[str], None] = print,
-                 project: str = "overseerchaos", ready_timeout: float = 300.0):
+                 project: str = "overseerchaos", ready_timeout: float = 300.0, keep: bool = False):
         self.cell, self.out, self.say = cell, Path(out), notify
         self.out.mkdir(parents=True, exist_ok=True)
-        self.project, self.ready_timeout = project, ready_timeout
+        self.project, self.ready_timeout, self.keep = project, ready_timeout, keep
         self.env = {**os.environ, "OVERSEER_RATE": str(rate)}
         self.cmd = compose_command()
         specs = cell_services(cell, endpoint="-", journal="-")
@@ -58,6 +58,10 @@ class ComposeCell:
         self.journal = "volume " + f"{project}_journal"
         self.endpoint = ""
         self.t0 = time.monotonic()
+        self.redeliveries, self.redeliver_limit, self._delivering = 0, 5, False
+        self.show_events = False
+        self.redeliveries, self.redeliver_limit, self._delivering = 0, 5, False
+        self.show_events = False
 
     def dc(self, *args: str, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
         p = subprocess.run([*self.cmd, "-p", self.project, "-f", str(COMPOSE_FILE), *args], cwd=REPO, env=self.env,
@@ -76,7 +80,13 @@ class ComposeCell:
         self.dc("down", "-v", "--remove-orphans", check=False)
         self.say(f"compose: up {', '.join(self.services)} (project {self.project})")
         self.dc("up", "-d", *self.services)
+        self.attach()
+
+    def attach(self) -> None:
+        """Connect to the running project's router (its container address) and watch the bus."""
         cid = self._cid("router")
+        if not cid:
+            raise BringupError(f"project {self.project} has no router container")
         ip = subprocess.run(["docker", "inspect", "-f", "{{range .NetworkSettings.Networks}}{{.IPAddress}} {{end}}",
                              cid], capture_output=True, text=True, timeout=30).stdout.split()[0]
         self.endpoint = f"tcp/{ip}:7447"
@@ -91,6 +101,12 @@ class ComposeCell:
                 listener(e)
             except Exception as exc:
                 self.say(f"   listener failed: {exc}")
+        if self.show_events:
+            self.say(f"   #{e.supervisor_seq} {e.machine} {e.event} {e.name} -> state {e.state}")
+        redeliver_after_failure(self, e, self.redeliver_limit)
+        if self.show_events:
+            self.say(f"   #{e.supervisor_seq} {e.machine} {e.event} {e.name} -> state {e.state}")
+        redeliver_after_failure(self, e, self.redeliver_limit)
 
     def wait_ready(self) -> None:
         missing = self.watcher.wait_alive(self.alive, self.ready_timeout)
@@ -99,6 +115,8 @@ class ComposeCell:
         self.say(f"compose: all {len(self.alive)} services alive")
 
     def deliver(self, timeout: float = 60.0) -> None:
+        self._delivering = True
+        self._delivering = True
         cmd = [sys.executable, "-m", "services.cli", "deliver", "--cell", self.cell, "--connect", self.endpoint]
         deadline, last = time.monotonic() + timeout, ""
         while time.monotonic() < deadline:
@@ -146,8 +164,9 @@ class ComposeCell:
             self.watcher.close()
         if self._cm is not None:
             self._cm.__exit__(None, None, None)
-        logs = self.dc("logs", "--no-color", check=False)
-        (self.out / "compose.log").write_text(logs.stdout + logs.stderr)
-        self.dc("down", "-v", "--remove-orphans", check=False)
+        if not self.keep:
+            logs = self.dc("logs", "--no-color", check=False)
+            (self.out / "compose.log").write_text(logs.stdout + logs.stderr)
+            self.dc("down", "-v", "--remove-orphans", check=False)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary

@@ -41,6 +41,28 @@ class BringupError(RuntimeError):
     """The cell could not be brought up (a service missing, not ready, or the router down)."""
 
 
+def redeliver_after_failure(cell, e: LogEntry, limit: int) -> None:
+    """A recovery flag (15, 17, 23) returns the cell to its initial state: ask for the delivery again.
+
+    `cell` is a Bringup or a ComposeCell: it has `say`, `deliver()`, `redeliveries` and
+    `_delivering` (true once the first delivery was asked for)."""
+    if not (e.kind == "event" and e.event in RECOVERY_EVENTS and cell._delivering):
+        return
+    if cell.redeliveries >= limit:
+        cell.say(f"up: {e.name} ended a failure branch; no more delivery attempts ({cell.redeliveries} already)")
+        return
+    cell.redeliveries += 1
+    attempt = cell.redeliveries + 1
+    cell.say(f"up: {e.name}: the cell is back at its start; starting the delivery again (attempt {attempt})")
+
+    def again():
+        try:
+            cell.deliver()
+        except BringupError as exc:
+            cell.say(f"up: delivery attempt {attempt} failed: {exc}")
+    threading.Thread(target=again, name="bringup-redeliver", daemon=True).start()
+
+
 def _port_or_free(port: int, host: str) -> int:
     import socket
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -221,25 +243,7 @@ class Bringup:
                 listener(e)
             except Exception as exc:  # a listener's bug must not stop the stream
                 self.say(f"   listener failed on #{e.supervisor_seq}: {exc}")
-        if e.kind == "event" and e.event in RECOVERY_EVENTS and self._delivering:
-            self._redeliver(e)
-
-    def _redeliver(self, e: LogEntry) -> None:
-        """A recovery flag (15, 17, 23) returns the cell to its initial state: ask for the delivery again."""
-        if self.redeliveries >= self.opts.redeliver:
-            self.say(f"up: {e.name} ended a failure branch; no more delivery attempts "
-                     f"({self.redeliveries} restarts already)")
-            return
-        self.redeliveries += 1
-        self.say(f"up: {e.name}: the cell is back at its start; starting the delivery again "
-                 f"(attempt {self.redeliveries + 1})")
-
-        def again():
-            try:
-                self.deliver()
-            except BringupError as exc:
-                self.say(f"up: delivery attempt {self.redeliveries + 1} failed: {exc}")
-        threading.Thread(target=again, name="bringup-redeliver", daemon=True).start()
+        redeliver_after_failure(self, e, self.opts.redeliver)
 
     def _on_alive(self, name: str, up: bool) -> None:
         if self.t_ready is not None:
