@@ -106,27 +106,31 @@ def main(argv=None) -> int:
         # cold: the planner's per-goal Dijkstra tree is dropped before every run (a new
         # goal); warm: kept, as in a service asked for the same goal again
         print(f"\n{mode}: {args.runs} runs, budget {args.budget} s")
-        print(f"{'run':>3} {'ok':>3} {'plan s':>7} {'solve s':>7} {'length m':>9} {'ratio':>6} {'waypoints':>9}")
-        times, ratios, fails, phases = [], [], 0, []
+        print(f"{'run':>3} {'ok':>3} {'plan s':>7} {'cpu s':>6} {'solve s':>7} {'length m':>9} {'ratio':>6} "
+              f"{'waypoints':>9}")
+        times, ratios, fails, phases, cpus = [], [], 0, [], []
         for k in range(args.runs):
             if mode == "cold":
                 planner.graph.forget()
+            c0 = time.process_time()
             r = planner.plan(start, goal, args.budget)
+            cpu = time.process_time() - c0
             times.append(r.plan_s)
+            cpus.append(cpu)
             if r.ok:
                 phases.append(r.timings)
                 ratios.append(r.length / ref_len)
-                print(f"{k + 1:3d} {'yes':>3} {r.plan_s:7.3f} {r.solve_s:7.3f} {r.length:9.3f} "
+                print(f"{k + 1:3d} {'yes':>3} {r.plan_s:7.3f} {cpu:6.3f} {r.solve_s:7.3f} {r.length:9.3f} "
                       f"{r.length / ref_len:6.3f} {len(r.waypoints):9d}", flush=True)
             else:
                 fails += 1
-                print(f"{k + 1:3d} {'no':>3} {r.plan_s:7.3f} {r.solve_s:7.3f}   {r.reason}", flush=True)
-        results[mode] = (times, ratios, fails, phases)
+                print(f"{k + 1:3d} {'no':>3} {r.plan_s:7.3f} {cpu:6.3f} {r.solve_s:7.3f}   {r.reason}", flush=True)
+        results[mode] = (times, ratios, fails, phases, cpus)
 
     print()
-    for mode, (times, ratios, fails, phases) in results.items():
+    for mode, (times, ratios, fails, phases, cpus) in results.items():
         print(f"{mode}: plan time p50 {statistics.median(times):.3f} s, p90 {percentile(times, 90):.3f} s, "
-              f"max {max(times):.3f} s; ", end="")
+              f"max {max(times):.3f} s (CPU time p50 {statistics.median(cpus):.3f} s); ", end="")
         if ratios:
             print(f"length / reference median {statistics.median(ratios):.3f}, max {max(ratios):.3f}; "
                   f"{fails} of {args.runs} without a path")
@@ -137,7 +141,7 @@ def main(argv=None) -> int:
             print(f"no path in {args.runs} runs")
     print(f"targets (judged on the cold runs): p50 < {TARGET_P50_S} s, length <= {TARGET_RATIO:.2f} x reference, "
           "no run without a path")
-    times, ratios, fails, _ = results["cold"]
+    times, ratios, fails, _, _ = results["cold"]
     p50 = statistics.median(times)
     try:
         load = os.getloadavg()[0]

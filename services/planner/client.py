@@ -22,7 +22,7 @@ class PlannerClient:
         self.key = keys.planner_plan(cell)
         self.margin = timeout_margin_s
 
-    def plan(self, start: Pose2 | str, goal: Pose2 | str, budget_s: float = 1.0) -> PlanReply:
+    def plan(self, start: Pose2 | str, goal: Pose2 | str, budget_s: float = 2.0) -> PlanReply:
         """A path from start to goal (poses or site names); waits budget_s + margin."""
         request = PlanRequest(start=start, goal=goal, budget_s=budget_s)
         return self.plan_raw(request.encode(), timeout=budget_s + self.margin)

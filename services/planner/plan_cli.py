@@ -42,7 +42,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="start: X,Y[,YAW] or a site name (e.g. robot_start)")
     parser.add_argument("--to", dest="goal", required=True, type=parse_end,
                         help="goal: X,Y[,YAW] or a site name (e.g. second_goal)")
-    parser.add_argument("--budget", type=float, default=1.0, help="planning time budget, s (default: %(default)s)")
+    parser.add_argument("--budget", type=float, default=2.0, help="planning time budget, s; the planner stops "
+                        "earlier once its path is within 5 %% of the map's lower bound (default: %(default)s)")
     parser.add_argument("--png", default=None, help="write a picture of the map with the path")
     parser.add_argument("--json", action="store_true", help="print the whole reply as JSON")
     parser.add_argument("--bus", action="store_true", help="ask the running planner service instead of "

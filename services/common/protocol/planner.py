@@ -50,7 +50,7 @@ class PlanRequest(Message):
 
     start: Pose2 | str = Field(description="a pose, or the name of a site of the world")
     goal: Pose2 | str = Field(description="a pose, or the name of a site of the world")
-    budget_s: float = Field(default=1.0, allow_inf_nan=False, le=30.0,
+    budget_s: float = Field(default=2.0, allow_inf_nan=False, le=30.0,
                             description="planning time budget, seconds (> 0, at most 30)")
 
 
