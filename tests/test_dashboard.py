@@ -70,7 +70,8 @@ class Dashboard:
         self.proc = Proc(name, ["dashboard", "--cell", cell, "--connect", endpoint, "--port", str(self.port),
                                 "--snapshot-every", "1"], logdir)
         try:
-            wait_for_port("127.0.0.1", self.port, timeout=30)
+            # loading the model and drawing its automata takes seconds; minutes on a loaded machine
+            wait_for_port("127.0.0.1", self.port, timeout=90)
         except TimeoutError:
             raise RuntimeError(f"the dashboard did not start:\n{self.proc.output()}") from None
         self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=15)

@@ -40,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
     from des.model import ModelError
     from services.dashboard.app import build_app, running_view
 
+    print(f"overseer dashboard: loading model {args.model or args.cell!r} and drawing its automata", file=sys.stderr,
+          flush=True)
     try:
         ctx = running_view(args.cell, args.model or args.cell, BusOptions.from_args(args),
                            snapshot_every=args.snapshot_every)

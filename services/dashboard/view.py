@@ -76,6 +76,7 @@ class CellView:
         self.sup_heard = 0.0
         self.sup_reachable = False
         self.sup_error = "not asked yet"
+        self._state_fails = 0
         # machines, services, world
         self.status: dict[str, dict] = {}
         self.status_heard: dict[str, float] = {}
@@ -203,6 +204,7 @@ class CellView:
             if self.sup is not None and st.seq < self.sup.seq and st.model == self.sup.model:
                 return  # an older publication overtaken by a query reply
             first = self.sup is None
+            self._state_fails = 0
             self.sup, self.sup_heard = st, time.time()
             self.sup_reachable, self.sup_error = True, ""
         if first or st.seq > self._journal_seen:
@@ -228,11 +230,20 @@ class CellView:
             data = e.data or {}
             # machines stamp `t` with simulation time only while `sim/clock` is published
             # (monotonic seconds otherwise, meaningless here)
-            sim_ok = self.clock is not None and time.time() - self.clock_heard < 3.0
-            sim_t = data.get("t") if sim_ok and isinstance(data.get("t"), (int, float)) else None
+            sim_t = self._sim_time(data.get("t"))
             self._append({"kind": e.kind, "machine": e.machine, "event": e.event, "name": e.name,
                           "supervisor_seq": e.supervisor_seq, "state": e.state, "mode": e.mode,
                           "wall": e.at, "sim_t": sim_t, "reason": str(data.get("why", "")) if data else ""})
+
+    def _sim_time(self, t) -> float | None:
+        """`t` if it is plausibly simulation time: a sim clock is published and `t` is near it
+        (a machine that has not heard the clock stamps monotonic seconds instead)."""
+        if not isinstance(t, (int, float)) or isinstance(t, bool) or self.clock is None:
+            return None
+        if time.time() - self.clock_heard > 3.0:
+            return None
+        now = self.clock["t"]
+        return float(t) if now - 120.0 <= t <= now + 5.0 else None
 
     def _backfill(self, upto: int) -> None:
         """Read the journal entries the log subscription missed (start-up, a gap)."""
@@ -267,7 +278,8 @@ class CellView:
             if waiting and waiting != self._last_waiting.get(m):
                 name = self.model.event_label(st.wanted) if st.wanted is not None else ""
                 self._append({"kind": "denied", "machine": m, "event": st.wanted, "name": name,
-                              "reason": waiting, "wall": time.time(), "sim_t": st.t, "source": "machine status"})
+                              "reason": waiting, "wall": time.time(), "sim_t": self._sim_time(st.t),
+                              "source": "machine status"})
             self._last_waiting[m] = waiting
         if old is None or _status_sig(old) != _status_sig(d):
             self._changed()
@@ -296,6 +308,8 @@ class CellView:
                 self.alive.add(name)
             else:
                 self.alive.discard(name)
+                if name == "supervisor":
+                    self.sup_reachable, self.sup_error = False, "its liveliness token is gone (stopped or cut off)"
         self._changed()
 
     # ------------------------------------------------------------------ polling
@@ -319,6 +333,11 @@ class CellView:
             else:
                 err = to_bytes(r.err.payload).decode(errors="replace")
         with self._lock:
+            self._state_fails += 1
+            # one slow answer on a loaded machine is not an outage: a second failed poll in a
+            # row, or the supervisor's liveliness token gone, is
+            if self._state_fails < 2 and "supervisor" in self.alive and self.sup is not None:
+                return
             changed = self.sup_reachable or self.sup_error != err
             self.sup_reachable, self.sup_error = False, err
         if changed:
@@ -405,7 +424,8 @@ class CellView:
         with self._lock:
             entry = {"id": self._next_id, "machine": "", "event": None, "name": "", "reason": "",
                      "sim_t": None, **entry}
-            if entry.get("sim_t") is None and self.clock is not None and entry["kind"] not in ("event", "halt", "reset"):
+            if (entry.get("sim_t") is None and self.clock is not None and time.time() - self.clock_heard < 3.0
+                    and entry["kind"] not in ("event", "halt", "reset")):
                 entry["sim_t"] = self.clock["t"]
             self._next_id += 1
             self.entries.append(entry)
@@ -489,6 +509,8 @@ class CellView:
 
     def fresh_state(self) -> SupervisorState:
         """The supervisor's state right now (a query, not the cached publication)."""
+        with self._lock:
+            self._state_fails = max(self._state_fails, 1)  # an action needs an answer now
         self._poll_state()
         with self._lock:
             if not self.sup_reachable or self.sup is None:

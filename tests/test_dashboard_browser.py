@@ -1,0 +1,153 @@
+"""The dashboard in a real browser (Debian's chromium driven by Playwright) over a running cell.
+
+Every service of the cell is its own process on a router on an ephemeral port: the
+supervisor, the MuJoCo physics world (headless, faster than real time), the planner, the
+conveyor and both robot tasks.  The test clicks "Start a delivery" and watches the
+page's highlighted supervisor state follow the real delivery as the journal records it
+(the robot walks to the first goal and docks); a screenshot goes to artifacts/.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from services.supervisor.client import SupervisorClient
+from tests.test_dashboard import Dashboard, Proc, alive, wait
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+
+REPO = Path(__file__).resolve().parents[1]
+ARTIFACTS = REPO / "artifacts"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+RATE = os.environ.get("OVERSEER_TEST_PHYSICS_RATE", "5")
+
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(not Path(CHROMIUM).exists() or shutil.which("dot") is None,
+                                 reason="needs Debian's chromium and Graphviz (scripts/system-deps.sh)")]
+
+#: records every change of the highlighted supervisor state, as the page shows it
+RECORDER = """() => {
+  window.__seen = [];
+  const look = () => {
+    const n = document.querySelector('#sup-graph .node.current');
+    const id = n ? n.id : null;
+    if (window.__seen[window.__seen.length - 1] !== id) window.__seen.push(id);
+  };
+  look();
+  new MutationObserver(look).observe(document.getElementById('sup-graph'),
+                                     {subtree: true, attributes: true, attributeFilter: ['class']});
+}"""
+
+
+def test_the_page_follows_a_delivery_started_from_its_button(router, tmp_path):
+    ep = router.endpoint
+    procs: list[Proc] = []
+    dash = None
+    t0 = time.monotonic()
+
+    def phase(what: str) -> None:
+        print(f"[{time.monotonic() - t0:5.1f} s] {what}", flush=True)
+
+    def start(name, argv, service=None, timeout=60.0):
+        p = Proc(name, [*argv, "--cell", "paper", "--connect", ep], tmp_path)
+        procs.append(p)
+        return p, service or name, timeout
+
+    with router.session() as session:
+        client = SupervisorClient(session, "paper", timeout=5)
+        try:
+            os.environ.setdefault("MUJOCO_GL", "osmesa")
+            pending = [start("supervisor", ["supervisor", "--model", "paper", "--journal", str(tmp_path / "j.sqlite")]),
+                       start("physics", ["physics", "--rate", RATE]),
+                       start("planner", ["planner"], timeout=120),
+                       start("conveyor", ["conveyor"])]
+            dash = Dashboard(ep, tmp_path)
+
+            def wait_alive(p, service, timeout):
+                wait(lambda: alive(session, "paper", service) or
+                     (p.proc.poll() is not None and pytest.fail(f"{p.name} exited:\n{p.output()}")),
+                     timeout, what=f"{service} alive")
+
+            wait_alive(*pending[0])
+            phase("supervisor alive")
+            with playwright_api.sync_playwright() as pw:
+                browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+                try:
+                    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                    errors: list[str] = []
+                    page.on("pageerror", lambda e: errors.append(str(e)))
+                    page.goto(f"http://127.0.0.1:{dash.port}/")
+                    # the page loads, draws the automata and highlights the initial state
+                    page.wait_for_selector("#sup-graph .node.current", timeout=20000)
+                    assert page.get_attribute("#sup-card", "data-state") == "0"
+                    assert page.locator("#sup-graph svg .node").count() == 13  # 12 states + the entry point
+                    assert page.locator("#sup-s0.current").count() == 1
+                    assert page.locator("#sup-e-0-1-1.enabled").count() == 1  # event 1 is enabled
+                    # the robot tasks are not running yet: the button is disabled and says why
+                    btn = page.locator("[data-testid=deliver]")
+                    assert btn.is_disabled()
+                    assert "not running" in page.inner_text("[data-testid=why-deliver]")
+                    phase("page loaded")
+                    for task in ("first", "second"):
+                        pending.append(start(f"{task}_task", ["robot", "--task", task], f"{task}_task"))
+                    for p, service, timeout in pending[1:]:
+                        wait_alive(p, service, timeout)
+                        page.wait_for_selector(f"[data-service={service}].up", timeout=10000)
+                    page.wait_for_selector("[data-testid=deliver]:not([disabled])", timeout=20000)
+                    phase("robot tasks alive: deliver enabled")
+                    page.evaluate(RECORDER)
+                    seq0 = client.state().seq
+                    btn.click()
+                    page.wait_for_selector("[data-testid=op-result].good", timeout=15000)
+                    assert "delivery started" in page.inner_text("[data-testid=op-result]")
+                    # the supervisor accepted event 1 from first_task, and the page shows it
+                    first = wait(lambda: [e for e in client.log(since=seq0) if e.event == 1], 10,
+                                 what="event 1 in the journal")
+                    assert first[0].machine == "first_task"
+                    page.wait_for_selector("#sup-s1.current", timeout=10000)
+                    page.wait_for_selector("#m-first_task-s1.current", timeout=10000)
+                    assert page.locator("[data-testid=deliver]").is_disabled()
+                    assert "a delivery is under way" in page.inner_text("[data-testid=why-deliver]")
+                    page.wait_for_selector("tr.k-event[data-event='1']", timeout=5000)
+                    # the robot walks to the first goal (real physics, planner, tracking) and docks
+                    phase("event 1 shown")
+                    page.wait_for_selector("#sup-s3.current", timeout=90000)
+                    phase("event 3 shown")
+                    page.wait_for_selector("#m-first_task-s2.current", timeout=10000)
+                    page.wait_for_selector("#snapshot:not(.hidden)", timeout=15000)
+                    page.wait_for_timeout(1500)  # one more snapshot with the robot at the goal
+                    ARTIFACTS.mkdir(exist_ok=True)
+                    page.screenshot(path=str(ARTIFACTS / "dashboard-delivery.png"), full_page=True)
+                    seen = page.evaluate("window.__seen")
+                    journal = [e for e in client.log(since=seq0)]
+                    assert not errors, errors
+                finally:
+                    browser.close()
+            # what the page highlighted is the journal's state sequence, in order (the page may
+            # coalesce two entries of one update, never invent or reorder one)
+            states = [f"sup-s{0}"] + [f"sup-s{e.state}" for e in journal]
+            # None: no state highlighted while the supervisor looked unreachable (a loaded machine)
+            shown = [s for k, s in enumerate(seen) if s is not None and (k == 0 or s != seen[k - 1])]
+            shown = [s for k, s in enumerate(shown) if k == 0 or s != shown[k - 1]]
+            assert shown[0] == "sup-s0" and "sup-s1" in shown and "sup-s3" in shown, seen
+            it = iter(states)
+            assert all(s in it for s in shown), (seen, states)
+            assert [e.event for e in journal[:2]] == [1, 3]
+            assert time.monotonic() - t0 < 150
+        finally:
+            client.close()
+            everything = [*procs, *([dash.proc] if dash is not None else [])]
+            for p in everything:  # all at once: each takes a moment to shut down
+                if p.proc.poll() is None:
+                    p.proc.terminate()
+            if dash is not None:
+                dash.close()
+            for p in reversed(procs):
+                p.stop()
