@@ -15,6 +15,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from services.common import keys
 from services.common.protocol.planner import PLAN_CODES, PlanReply, PlanRequest, Pose2
@@ -333,6 +335,27 @@ def test_answer_by_site_names(paper):
     assert reply.ok and reply.waypoints[-1].yaw == pytest.approx(tmap.sites["first_goal"][3], abs=1e-6)
     reply = answer(planner, PlanRequest(start="robot_start", goal="nowhere"))
     assert not reply.ok and reply.code == "unknown_site" and "second_goal" in reply.reason
+
+
+_coord = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False) | st.sampled_from([-5.3, 0.0, 5.29, 1e-300])
+_end = st.one_of(st.sampled_from(["robot_start", "second_goal", "dock", "", "x" * 200]),
+                 st.builds(Pose2, x=_coord, y=_coord,
+                           yaw=st.none() | st.floats(min_value=-1e3, max_value=1e3, allow_nan=False)))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(start=_end, goal=_end, budget=st.floats(min_value=-1.0, max_value=0.05, allow_nan=False))
+def test_any_request_gets_a_reply(paper, start, goal, budget):
+    """Whatever valid-schema request comes in, `answer` returns a reply, never raises; a
+    path it returns is sound."""
+    tmap, planner = paper
+    reply = answer(planner, PlanRequest(start=start, goal=goal, budget_s=budget))
+    assert isinstance(reply, PlanReply)
+    if reply.ok:
+        assert_path_sound(tmap, planner, reply)
+    else:
+        assert reply.code in PLAN_CODES and reply.reason.startswith(reply.code + ": ")
+    PlanReply.decode(reply.encode())  # and it fits on the wire
 
 
 # --- the service over a real router --------------------------------------------------------
