@@ -273,28 +273,36 @@ class Journal:
         return rec
 
     # ------------------------------------------------------------------ writing
-    def append(self, records: list[Record], snapshot: dict[str, Any] | None = None) -> None:
-        """Write a batch durably (one transaction, one fsync); optionally a snapshot after it."""
+    def append(self, records: list[Record], snapshot: dict[str, Any] | list[dict[str, Any]] | None = None) -> None:
+        """Write a batch durably (one transaction, one fsync), with the snapshots taken in it.
+
+        A snapshot is the engine state right after one of the batch's entries (its
+        `supervisor_seq`) and is anchored to that entry's chain hash."""
         if not records:
             return
-        rows, prev = [], self._chain
+        snapshots = [] if snapshot is None else [snapshot] if isinstance(snapshot, dict) else list(snapshot)
+        rows, prev, chains = [], self._chain, {}
         for rec in records:
             body = msgpack.packb(rec.to_dict(), use_bin_type=True)
             prev = chain(prev, body)
+            chains[rec.supervisor_seq] = prev
             rows.append((rec.supervisor_seq, rec.kind, rec.machine, rec.seq, rec.event, rec.state,
                          rec.mode, rec.at, body, prev))
         if rows[0][0] != self.last_seq + 1:
             raise JournalError(f"batch starts at entry {rows[0][0]} but the journal ends at {self.last_seq}")
+        snap_rows = []
+        for snap in snapshots:
+            seq = snap.get("supervisor_seq")
+            if seq in chains:
+                body = msgpack.packb(snap, use_bin_type=True)
+                snap_rows.append((seq, chains[seq], body, _snapshot_checksum(seq, chains[seq], body)))
         db = self._db
         t0 = time.perf_counter()
         db.execute("BEGIN IMMEDIATE")
         try:
             db.executemany("INSERT INTO journal VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
-            last = rows[-1][0]
-            if snapshot is not None and snapshot.get("supervisor_seq") == last:
-                body = msgpack.packb(snapshot, use_bin_type=True)
-                db.execute("INSERT INTO snapshots VALUES (?,?,?,?)",
-                           (last, prev, body, _snapshot_checksum(last, prev, body)))
+            if snap_rows:
+                db.executemany("INSERT INTO snapshots VALUES (?,?,?,?)", snap_rows)
             db.execute("COMMIT")
         except BaseException:
             db.execute("ROLLBACK")
@@ -303,8 +311,8 @@ class Journal:
             self.commit_seconds.append(time.perf_counter() - t0)
         self.entries_written += len(rows)
         self.last_seq, self._chain = rows[-1][0], prev
-        if snapshot is not None:
-            self._last_snapshot = self.last_seq
+        if snap_rows:
+            self._last_snapshot = max(r[0] for r in snap_rows)
 
     def stats(self) -> str:
         """One line on the commits of this run (group-commit batch size, commit time incl. fsync)."""
@@ -316,6 +324,10 @@ class Journal:
         return (f"journal: {len(t)} commits of {self.entries_written} entries (mean batch "
                 f"{self.entries_written / len(t):.1f}); commit incl. fsync p50 {q(50):.3f} ms, "
                 f"p99 {q(99):.3f} ms, max {t[-1] * 1e3:.3f} ms")
+
+    @property
+    def last_snapshot_seq(self) -> int:
+        return self._last_snapshot
 
     def snapshot_due(self, upcoming_last: int) -> bool:
         return upcoming_last - self._last_snapshot >= self.snapshot_every

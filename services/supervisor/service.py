@@ -22,6 +22,7 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import msgpack
@@ -65,6 +66,17 @@ class _Throttled:
         self.logger.warning("%s", msg)
 
 
+@dataclass
+class _Commit:
+    """Decided, not yet durable: what one batch (or a reset) needs written, then sent."""
+
+    records: list[Record]
+    replies: list[tuple[Any, Any, bytes]]  # (query, key, payload), in arrival order
+    snapshots: list[dict[str, Any]]
+    state_bytes: bytes = b""  # the state after this item (when it has records)
+    committed: tuple[int, int] = (0, 0)
+
+
 class SupervisorConflict(RuntimeError):
     """Another supervisor is live on the same cell."""
 
@@ -96,7 +108,13 @@ class SupervisorService:
         self.channel_capacity = channel_capacity
         self.repair = repair
         self.exclusive_wait = exclusive_wait
-        self._lock = threading.Lock()  # engine + journal writer: decision batches and resets
+        self._lock = threading.Lock()  # the engine: decision batches and resets
+        self._commit_lock = threading.Lock()  # the journal writer: one commit at a time, in order
+        self._pending = 0  # items handed to the writer thread and not yet committed
+        self._pending_lock = threading.Lock()
+        self._writeq: queue.SimpleQueue = queue.SimpleQueue()
+        self._writer: threading.Thread | None = None
+        self._last_snap_seq = 0
         self._thread: threading.Thread | None = None
         self._decls: list[Any] = []
         self._events = None
@@ -119,6 +137,7 @@ class SupervisorService:
         if self.exclusive_wait is not None:
             self._wait_for_no_other_supervisor(self.exclusive_wait)
         self.recovery = recover(self.engine, self.journal, self.repair)
+        self._last_snap_seq = self.journal.last_snapshot_seq
         self._publish_view()
         s = self.session
         self._pub_state = s.declare_publisher(self.key_state)
@@ -128,6 +147,8 @@ class SupervisorService:
                                            zenoh.handlers.FifoChannel(self.channel_capacity))
         self._wakeup = s.declare_querier(self.key_event_prefix + "_wakeup", timeout=1.0,
                                          allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._writer = threading.Thread(target=self._write_loop, name="supervisor-journal", daemon=True)
+        self._writer.start()
         self._thread = threading.Thread(target=self._loop, name="supervisor-decisions", daemon=True)
         self._thread.start()
         self._decls.append(s.declare_queryable(self.key_state, self._on_state))
@@ -169,6 +190,10 @@ class SupervisorService:
                 self._wakeup.undeclare()
             except Exception:
                 pass
+        if self._writer is not None:  # commits and answers what was decided
+            self._writeq.put(None)
+            self._writer.join(timeout=30)
+            self._writer = None
         for d in reversed(self._decls):
             try:
                 d.undeclare()
@@ -220,20 +245,10 @@ class SupervisorService:
                     query.drop()
                     return
                 rec = self.engine.reset(req.operator, req.reason)
-                try:
-                    self.journal.append([rec], self._snapshot_if_due(rec.supervisor_seq))
-                except BaseException as exc:
-                    self._fail(exc)
-                    query.drop()
-                    return
-                self.commits += 1
-                self._publish_view()
                 log.warning("operator reset: %s", rec.reason)
-                self._send(query, query.key_expr,
-                           AdminReply(accepted=True, reason=rec.reason, supervisor_seq=rec.supervisor_seq,
-                                      state=rec.state, mode=rec.mode).encode())
-                self._pub_log.put(self._log_bytes(rec))
-                self._pub_state.put(self._state_bytes)
+                reply = AdminReply(accepted=True, reason=rec.reason, supervisor_seq=rec.supervisor_seq,
+                                   state=rec.state, mode=rec.mode).encode()
+                self._dispatch(self._item([rec], [(query, query.key_expr, reply)]))
         except Exception as exc:
             log.exception("admin query failed")
             try:
@@ -288,13 +303,109 @@ class SupervisorService:
     def _log_bytes(self, r: Record) -> bytes:
         return msgpack.packb(log_entry_dict(self.model, r), use_bin_type=True)
 
-    def _snapshot_if_due(self, last: int):
-        return self.engine.snapshot() if self.journal.snapshot_due(last) else None
-
     def _fail(self, exc: BaseException) -> None:
         self.fatal = exc
         log.critical("journal commit failed, supervisor stops without replying: %s", exc)
         self.stopped.set()
+
+    # Decisions run on the decision thread (under the engine lock); commits either inline
+    # on it, when the writer has nothing pending (lowest latency), or on the writer
+    # thread, which then merges everything waiting into one transaction while the
+    # decision thread goes on deciding (fsync overlaps with decoding and deciding).
+
+    def _item(self, records: list[Record], replies: list) -> _Commit:
+        """Package decided work (engine lock held): snapshot if due, the state after it."""
+        snaps = []
+        if records and records[-1].supervisor_seq - self._last_snap_seq >= self.journal.snapshot_every:
+            snaps.append(self.engine.snapshot())
+            self._last_snap_seq = records[-1].supervisor_seq
+        item = _Commit(records, replies, snaps)
+        if records:
+            item.state_bytes = self.engine.view().encode()
+            item.committed = (self.engine.supervisor_seq, self.engine.state)
+        return item
+
+    def _dispatch(self, item: _Commit) -> bool:
+        """Commit inline if the writer is idle, else hand over (engine lock held). False if fatal."""
+        if self._commit_lock.acquire(blocking=False):
+            try:
+                if self._pending == 0:
+                    return self._commit([item])
+            finally:
+                self._commit_lock.release()
+        with self._pending_lock:
+            self._pending += 1
+        self._writeq.put(item)
+        return True
+
+    def _write_loop(self) -> None:
+        q = self._writeq
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            items, stop = [item], False
+            while True:
+                try:
+                    nxt = q.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    stop = True
+                    break
+                items.append(nxt)
+            with self._commit_lock:
+                ok = self._commit(items)
+                with self._pending_lock:
+                    self._pending -= len(items)
+            if not ok:
+                while True:  # nothing after a failed commit is answered
+                    try:
+                        rest = q.get_nowait()
+                    except queue.Empty:
+                        return
+                    if rest is not None:
+                        self._drop(rest)
+            if stop:
+                return
+
+    @staticmethod
+    def _drop(item: _Commit) -> None:
+        for query, _, _ in item.replies:
+            try:
+                query.drop()
+            except Exception:
+                pass
+
+    def _commit(self, items: list[_Commit]) -> bool:
+        """Make `items` durable in one transaction, then answer and publish (commit lock held)."""
+        records = [r for it in items for r in it.records]
+        if records:
+            try:
+                self.journal.append(records, [s for it in items for s in it.snapshots])  # durable now
+            except BaseException as exc:  # fail-safe: stop, answer nothing
+                self._fail(exc)
+                for it in items:
+                    self._drop(it)
+                return False
+            self.commits += 1
+            last = next(it for it in reversed(items) if it.records)
+            self._state_bytes, self._committed = last.state_bytes, last.committed
+        send = self._send
+        n = sum(len(it.replies) for it in items)
+        express = n == 1  # alone: out at once; a batch: let Zenoh pack the replies
+        for it in items:
+            for q, key, payload in it.replies:
+                send(q, key, payload, express)
+        if records:
+            try:  # committed and answered: a failed publication is not a failed decision
+                put = self._pub_log.put
+                for r in records:
+                    put(self._log_bytes(r))
+                self._pub_state.put(self._state_bytes)
+            except Exception as exc:
+                log.warning("publication failed: %s", exc)
+        return True
 
     def _loop(self) -> None:
         chan = self._events
@@ -315,15 +426,7 @@ class SupervisorService:
                         for q in batch:
                             q.drop()
                         return
-                    try:
-                        self._process(batch)
-                    except BaseException as exc:  # a failed commit: stop, reply nothing (fail-safe)
-                        self._fail(exc)
-                        for q in batch:
-                            try:
-                                q.drop()
-                            except Exception:
-                                pass
+                    if not self._dispatch(self._decide(batch)):
                         return
         finally:
             try:
@@ -353,15 +456,12 @@ class SupervisorService:
         except WireError as exc:
             return key, None, self._refusal(machine, "bad_payload", str(exc), key)
 
-    def _process(self, batch: list) -> None:
+    def _decide(self, batch: list) -> _Commit:
         eng = self.engine
         replies: list[tuple[Any, str, bytes]] = []
         records: list[Record] = []
         now = time.monotonic()
         for q in batch:
-            if self._stopping:
-                q.drop()
-                continue
             key, machine, sub = self._check(q, now)
             if machine is None:
                 replies.append((q, key, sub))
@@ -374,23 +474,8 @@ class SupervisorService:
                 self._rejections.warning(f"{machine}/{d.code}",
                                          f"{machine} seq {sub.seq} {sub.kind} {sub.event}: {d.code}: {d.reason}")
             replies.append((q, key, d.encode()))
-        if records:
-            self.journal.append(records, self._snapshot_if_due(records[-1].supervisor_seq))  # durable now
-            self.commits += 1
-            self._publish_view()
         self.decisions += len(batch)
-        send = self._send
-        express = len(replies) == 1  # alone: out at once; a batch: let Zenoh pack the replies
-        for q, key, payload in replies:
-            send(q, key, payload, express)
-        if records:
-            try:  # committed and answered: a failed publication is not a failed decision
-                put = self._pub_log.put
-                for r in records:
-                    put(self._log_bytes(r))
-                self._pub_state.put(self._state_bytes)
-            except Exception as exc:
-                log.warning("publication failed: %s", exc)
+        return self._item(records, replies)
 
     def _publish_view(self) -> None:
         self._state_bytes = self.engine.view().encode()
