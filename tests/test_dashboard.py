@@ -315,6 +315,15 @@ def test_dashboard_without_a_router_serves_the_page_and_connects_when_it_appears
         with router.session() as s:
             assert alive(s, "paper", "dashboard")
         assert v["supervisor"]["reachable"] is False
+        # the router goes away and comes back: the page says so, then the session reconnects
+        router.stop()
+        v = wait(lambda: (lambda v: v if v["bus"]["state"] == "unreachable" else None)(dash.view()), 10,
+                 what="the dashboard to notice the router is gone")
+        assert "lost the router" in v["bus"]["error"] and v["services"]["dashboard"] is False
+        router.proc = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", router.endpoint],
+                                       cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        wait_for_port("127.0.0.1", port, timeout=20)
+        wait(lambda: dash.view()["bus"]["state"] == "ok", 15, what="the dashboard to reconnect")
     finally:
         assert dash.close() in (0, -15)
         if router is not None:

@@ -32,7 +32,7 @@ from services.common.wire import WireError, to_bytes
 log = logging.getLogger("overseer.dashboard")
 
 #: services whose liveliness the page shows (others that appear are shown too)
-SERVICES = ("supervisor", "physics", "planner", "first_task", "conveyor", "second_task")
+SERVICES = ("supervisor", "physics", "planner", "first_task", "conveyor", "second_task", "dashboard")
 LOG_KEEP = 500
 STATUS_STALE_S = 5.0  # machines publish at least once a second
 
@@ -313,9 +313,29 @@ class CellView:
         self._changed()
 
     # ------------------------------------------------------------------ polling
+    def _router_link(self, s: zenoh.Session) -> bool:
+        """Whether the session is connected to a router now (a client reconnects by itself)."""
+        try:
+            up = bool(list(s.info.routers_zid()))
+        except Exception:
+            up = True  # cannot tell: let the state query decide
+        with self._lock:
+            was = self.bus
+            if up:
+                self.bus, self.bus_error = "ok", ""
+            else:
+                self.bus = "unreachable"
+                self.bus_error = f"lost the router at {', '.join(self.options.connect)}; reconnecting"
+                self.sup_reachable, self.sup_error = False, "the bus is unreachable"
+                self.alive.clear()  # no token can be seen without a router
+        if was != self.bus:
+            log.info("bus %s", self.bus if up else f"unreachable: {self.bus_error}")
+            self._changed()
+        return up
+
     def _poll_state(self) -> None:
         s = self._session
-        if s is None:
+        if s is None or not self._router_link(s):
             return
         try:
             replies = list(s.get(keys.supervisor_state(self.cell), timeout=self.timeout))
