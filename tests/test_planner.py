@@ -5,7 +5,6 @@ over a real Zenoh router, the CLIs.  Real MuJoCo, real OMPL, real router; the pa
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import subprocess
 import sys
@@ -22,7 +21,7 @@ from services.common import keys
 from services.common.protocol.planner import PLAN_CODES, PlanReply, PlanRequest, Pose2
 from services.common.wire import WireError
 from services.planner import reference
-from services.planner.heightmap import MapParams, WorldSpec, build, load_or_build, world_hash
+from services.planner.heightmap import MapParams, WorldSpec, load_or_build, world_hash
 from services.planner.ompl_planner import REASONS, Planner
 from services.planner.quiet import silence_leak_report
 from services.planner.service import PlannerService, answer, world_for_cell
@@ -185,7 +184,6 @@ def test_map_cache_is_keyed_by_the_world_file(tmp_path, monkeypatch):
     world = tmp_path / "w.xml"
     shutil.copy(FIXTURE, world)
     spec = WorldSpec(world, 0)
-    t0 = time.perf_counter()
     first = load_or_build(spec)
     files = list((tmp_path / "cache" / "planner").glob("map-*.npz"))
     assert len(files) == 1
@@ -199,7 +197,17 @@ def test_map_cache_is_keyed_by_the_world_file(tmp_path, monkeypatch):
     third = load_or_build(spec)
     assert float(third.surface(9.0, 5.38)) == pytest.approx(0.16, abs=1e-6)
     assert len(list((tmp_path / "cache" / "planner").glob("map-*.npz"))) == 2
-    del t0
+    # an included file is part of the key too
+    extra = tmp_path / "extra.xml"
+    extra.write_text('<mujoco><worldbody><geom name="block" type="box" pos="3 3 0.05" size="0.2 0.2 0.05"/>'
+                     '</worldbody></mujoco>')
+    world.write_text(world.read_text().replace("<worldbody>", '<include file="extra.xml"/>\n  <worldbody>', 1))
+    with_block = load_or_build(spec)
+    assert float(with_block.surface(3.0, 3.0)) == pytest.approx(0.10, abs=1e-6)
+    extra.write_text(extra.read_text().replace('pos="3 3 0.05" size="0.2 0.2 0.05"', 'pos="3 3 0.1" size="0.2 0.2 0.1"'))
+    taller = load_or_build(spec)
+    assert taller.world_hash != with_block.world_hash
+    assert float(taller.surface(3.0, 3.0)) == pytest.approx(0.20, abs=1e-6)
 
 
 # --- paths -------------------------------------------------------------------------------

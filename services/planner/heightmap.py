@@ -160,11 +160,14 @@ def _params_dict(params: MapParams) -> dict:
 
 
 # --- hashing and cache ------------------------------------------------------------------
-_FILE_ATTR = re.compile(rb'<include\s+[^>]*file\s*=\s*"([^"]+)"')
+_FILE_ATTR = re.compile(rb'\bfile\s*=\s*"([^"]+)"')
+_DIR_ATTR = re.compile(rb'\b(?:meshdir|assetdir)\s*=\s*"([^"]+)"')
 
 
 def world_hash(path: Path, params: MapParams, static_group: int, walkable_prefix: str | None = None) -> str:
-    """sha256 of the world file, the files it <include>s (recursively), the parameters."""
+    """sha256 of the world file, every file it references by a file="..." attribute
+    (includes, recursively; meshes and height fields, also under meshdir/assetdir), and
+    the parameters: a change to anything that can move a surface rebuilds the map."""
     h = hashlib.sha256()
     seen: set[Path] = set()
 
@@ -175,8 +178,10 @@ def world_hash(path: Path, params: MapParams, static_group: int, walkable_prefix
         seen.add(p)
         data = p.read_bytes()
         h.update(str(p.name).encode() + b"\0" + data)
-        for inc in _FILE_ATTR.findall(data):
-            add(p.parent / inc.decode())
+        dirs = [p.parent] + [p.parent / d.decode() for d in _DIR_ATTR.findall(data)]
+        for ref in _FILE_ATTR.findall(data):
+            for d in dirs:
+                add(d / ref.decode())
 
     add(Path(path))
     h.update(json.dumps({"params": _params_dict(params), "group": static_group, "walkable": walkable_prefix,
