@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
             pass
         def name(end):
             return end if isinstance(end, str) else f"({end.x:g}, {end.y:g})"
-        title = (f"{reply.length:.2f} m, planned in {reply.plan_s:.2f} s" if reply.ok else reply.reason)[:110]
+        title = (f"{reply.length:.2f} m, {len(reply.waypoints)} waypoints" if reply.ok else reply.reason)[:110]
         out = draw(tmap, args.png, reply.waypoints, reference=ref,
                    title=f"overseer plan {name(request.start)} -> {name(request.goal)}: {title}")
         print(f"wrote {out}", file=sys.stderr)
