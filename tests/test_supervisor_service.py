@@ -460,3 +460,23 @@ def test_a_second_supervisor_for_the_same_cell_refuses_to_start(cell, model, tmp
         second.start()
     second.stop()
     assert cell.submit(1).accepted  # the first one is unaffected
+
+
+def test_batches_go_through_the_writer_thread_in_order(module_router, tmp_path):
+    """Under load, batches are committed by the writer thread while the next is decided:
+    still one gapless, ordered journal, and every reply after its commit."""
+    from services.common.protocol.supervisor import Decision, EventSubmission
+    line = CompiledModel(load_cell("bench_line"))
+    c = Cell(module_router, line, tmp_path / "j.sqlite", rate_limit=0)
+    try:
+        q = c._cli_session.declare_querier(keys.supervisor_event(c.name, "station1"), timeout=10)
+        pending = [q.get(payload=EventSubmission(seq=i + 1, event=(101, 103)[i % 2], kind="request").encode())
+                   for i in range(400)]
+        decisions = [Decision.decode(h.recv().ok.payload) for h in pending]
+        assert all(d.accepted for d in decisions)
+        assert [d.supervisor_seq for d in decisions] == list(range(1, 401))
+        assert c.service.handed_off > 0, "no batch went through the writer thread"
+        assert c.service.journal.verify() == 400
+        q.undeclare()
+    finally:
+        c.close()

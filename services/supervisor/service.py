@@ -131,6 +131,7 @@ class SupervisorService:
         self.key_admin = keys.supervisor_admin(self.cell)
         self.decisions = 0
         self.commits = 0
+        self.handed_off = 0  # batches committed by the writer thread
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Recovery:
@@ -308,10 +309,10 @@ class SupervisorService:
         log.critical("journal commit failed, supervisor stops without replying: %s", exc)
         self.stopped.set()
 
-    # Decisions run on the decision thread (under the engine lock); commits either inline
-    # on it, when the writer has nothing pending (lowest latency), or on the writer
-    # thread, which then merges everything waiting into one transaction while the
-    # decision thread goes on deciding (fsync overlaps with decoding and deciding).
+    # Decisions run on the decision thread (under the engine lock).  A lone submission is
+    # committed inline on it when the writer has nothing pending (lowest latency); a batch
+    # goes to the writer thread, which merges everything waiting into one transaction
+    # while the decision thread goes on deciding (fsync overlaps with decoding/deciding).
 
     def _item(self, records: list[Record], replies: list) -> _Commit:
         """Package decided work (engine lock held): snapshot if due, the state after it."""
@@ -325,9 +326,11 @@ class SupervisorService:
             item.committed = (self.engine.supervisor_seq, self.engine.state)
         return item
 
-    def _dispatch(self, item: _Commit) -> bool:
-        """Commit inline if the writer is idle, else hand over (engine lock held). False if fatal."""
-        if self._commit_lock.acquire(blocking=False):
+    def _dispatch(self, item: _Commit, inline: bool = True) -> bool:
+        """Commit inline if allowed and the writer is idle, else hand over (engine lock held).
+
+        False once a commit failed (the service is stopping)."""
+        if inline and self._commit_lock.acquire(blocking=False):
             try:
                 if self._pending == 0:
                     return self._commit([item])
@@ -335,6 +338,7 @@ class SupervisorService:
                 self._commit_lock.release()
         with self._pending_lock:
             self._pending += 1
+        self.handed_off += 1
         self._writeq.put(item)
         return True
 
@@ -426,7 +430,9 @@ class SupervisorService:
                         for q in batch:
                             q.drop()
                         return
-                    if not self._dispatch(self._decide(batch)):
+                    # a lone submission is committed right here (latency); a batch goes to the
+                    # writer so that its fsync overlaps with deciding the next one (throughput)
+                    if not self._dispatch(self._decide(batch), inline=len(batch) == 1):
                         return
         finally:
             try:
