@@ -54,6 +54,41 @@ def fixture_world():
     return tmap, Planner(tmap)
 
 
+class PaperBuilding:
+    """Where things are in the paper world, read from its named geoms (so these tests
+    follow the world file when it moves a wall): each box as (lo, hi) world corners."""
+
+    def __init__(self):
+        import mujoco
+        model = mujoco.MjModel.from_xml_path(str(PAPER.path))
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        self.box = {}
+        for g in range(model.ngeom):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+            if name and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                r = np.abs(data.geom_xmat[g].reshape(3, 3)) @ model.geom_size[g]
+                self.box[name] = (data.geom_xpos[g] - r, data.geom_xpos[g] + r)
+        steps = [self.box[f"floor_step_{k}"] for k in range(1, 6)]
+        self.stairs_lo = np.min([lo for lo, _ in steps], axis=0)
+        self.stairs_hi = np.max([hi for _, hi in steps], axis=0)
+        self.rise = float(steps[0][1][2])
+        self.mezzanine_z = float(self.box["floor_mezzanine"][1][2])
+
+    def centre(self, *names):
+        """Centre of the first box with one of these names (or name prefixes: the stair
+        side walls are one box or one per tread, depending on the world's version)."""
+        for name in names:
+            for key in sorted(self.box):
+                if key == name or key.startswith(name):
+                    lo, hi = self.box[key]
+                    return (lo + hi) / 2
+        raise KeyError(f"no box named {names} in {PAPER.path.name}")
+
+
+BUILDING = PaperBuilding()
+
+
 def site(tmap, name):
     x, y, _z, _yaw = tmap.sites[name]
     return (x, y, None)
@@ -146,29 +181,34 @@ def test_slope_limit(fixture_world):
 
 def test_stairs_are_steps_and_walls_are_not(paper):
     tmap, _ = paper
-    rb = tmap.params.robot
-    # the staircase centre line (x = 1.8) from the first floor up to the mezzanine
-    ys = np.arange(0.0, 2.4, tmap.resolution / 2)
-    z = tmap.surface(np.full_like(ys, 1.8), ys)
+    rb, b = tmap.params.robot, BUILDING
+    # the staircase centre line from the first floor up to the mezzanine
+    xc = 0.5 * (b.stairs_lo[0] + b.stairs_hi[0])
+    ys = np.arange(b.stairs_lo[1] - 0.4, b.stairs_hi[1] + 0.4, tmap.resolution / 2)
+    z = tmap.surface(np.full_like(ys, xc), ys)
     assert np.all(np.diff(z) >= -1e-9), "the staircase profile must only rise"
     levels = np.unique(np.round(z, 3))
-    assert list(levels) == pytest.approx([0.0, 0.11, 0.22, 0.33, 0.44, 0.55, 0.66], abs=1e-3)
+    assert list(levels) == pytest.approx([k * b.rise for k in range(7)], abs=1e-3)
+    assert levels[-1] == pytest.approx(b.mezzanine_z, abs=1e-3)
     assert np.abs(np.diff(z)).max() <= rb.climb
     # every cell along the stairs can be stood on; the stair side wall cannot
-    j, i = tmap.cell(np.full_like(ys, 1.8), ys)
+    j, i = tmap.cell(np.full_like(ys, xc), ys)
     assert tmap.terrain_ok[j, i].all()
-    assert not tmap.terrain_ok[tmap.cell(1.15, 1.2)]
-    assert tmap.step[tmap.cell(1.15, 1.2)] > rb.climb
-    # the mezzanine edge (a 0.66 m drop behind the railing) is blocked, its deck is free
-    assert not tmap.terrain_ok[tmap.cell(-1.9, 2.0)]
-    assert tmap.free_any_yaw()[tmap.cell(-2.0, 3.5)]
+    wx, wy, _ = b.centre("wall_stairs_west", "rail_stairs_west")
+    assert not tmap.terrain_ok[tmap.cell(wx, wy)] and tmap.step[tmap.cell(wx, wy)] > rb.climb
+    # the mezzanine edge (a drop behind the railing) is blocked, its deck is free
+    lo, hi = b.box["floor_mezzanine"]
+    rx = b.centre("rail_mezzanine_south")[0]
+    assert not tmap.terrain_ok[tmap.cell(rx, lo[1] + 0.01)]
+    assert tmap.free_any_yaw()[tmap.cell(*tmap.sites["second_goal"][:2])]
     # the belt is an obstacle, and no footprint fits where the box is spawned
-    assert not tmap.free_any_yaw()[tmap.cell(-1.31, -4.5)]
-    # its flat frame top (0.225 m) is not a floor_* geom: not walkable, although flat
-    assert float(tmap.surface(-1.31, -4.5)) == pytest.approx(0.225, abs=1e-6)
-    assert tmap.slope_deg[tmap.cell(-1.31, -4.5)] == 0.0 and not tmap.terrain_ok[tmap.cell(-1.31, -4.5)]
+    bx, by, _ = b.centre("belt_bed")
+    assert not tmap.free_any_yaw()[tmap.cell(bx, by)]
+    # its flat frame top is not a floor_* geom: not walkable, although flat and low
+    assert float(tmap.surface(bx, by)) == pytest.approx(b.box["belt_bed"][1][2], abs=1e-6)
+    assert tmap.slope_deg[tmap.cell(bx, by)] == 0.0 and not tmap.terrain_ok[tmap.cell(bx, by)]
     # ... as are the wall tops
-    assert not tmap.terrain_ok[tmap.cell(0.0, -5.05)]
+    assert not tmap.terrain_ok[tmap.cell(*b.centre("wall_south")[:2])]
 
 
 def test_footprint_grid_depends_on_yaw(paper):
@@ -226,14 +266,16 @@ def test_first_goal_to_second_floor_through_the_stairs(paper, paper_geometry):
     tmap, planner = paper
     res = planner.plan(site(tmap, "first_goal"), site(tmap, "second_goal"), BUDGET)
     assert res.ok, res.reason
+    b = BUILDING
     zs = np.array([w.z for w in res.waypoints])
-    assert zs[0] == 0.0 and zs[-1] == pytest.approx(0.66, abs=1e-6)
+    assert zs[0] == 0.0 and zs[-1] == pytest.approx(b.mezzanine_z, abs=1e-6)
     assert np.all(np.diff(zs) >= -1e-9), "going up one staircase, the path never descends"
-    climbing = [w for w in res.waypoints if 0.0 < w.z < 0.66 - 1e-6]
+    climbing = [w for w in res.waypoints if 0.0 < w.z < b.mezzanine_z - 1e-6]
     # several waypoints on intermediate treads, all inside the staircase
     assert len({round(w.z, 2) for w in climbing}) >= 3, sorted({round(w.z, 2) for w in climbing})
     for w in climbing:
-        assert 1.2 <= w.x <= 2.4 and 0.3 <= w.y <= 2.1, f"off the staircase at intermediate height: {w}"
+        assert b.stairs_lo[0] <= w.x <= b.stairs_hi[0] and b.stairs_lo[1] - 0.1 <= w.y <= b.stairs_hi[1] + 0.1, \
+            f"off the staircase at intermediate height: {w}"
         # the robot climbs facing up the stairs (+y), not sideways: on the middle treads
         # within 0.5 rad; on the first and the last tread, where the path may enter or leave
         # diagonally (it faces its direction of travel), within 1 rad
@@ -279,10 +321,15 @@ def test_unreachable_enclosed_spot(fixture_world):
     assert res.plan_s < 0.5  # answered from the map's components, not by burning the budget
 
 
+def _inside(*names):
+    x, y, _ = BUILDING.centre(*names)
+    return (float(x), float(y), None)
+
+
 @pytest.mark.parametrize("goal,code", [
-    ((-1.31, -4.5, None), "goal_in_obstacle"),   # on the conveyor
-    ((5.05, 0.0, None), "goal_in_obstacle"),     # inside the east wall
-    ((1.15, 1.2, None), "goal_in_obstacle"),     # inside the stair side wall
+    (_inside("belt_bed"), "goal_in_obstacle"),           # on the conveyor
+    (_inside("wall_east"), "goal_in_obstacle"),          # inside the east wall
+    (_inside("wall_stairs_west", "rail_stairs_west"), "goal_in_obstacle"),  # in the stair side wall
     ((20.0, 0.0, None), "goal_outside_map"),
     ((0.0, -7.0, None), "goal_outside_map"),
 ])
@@ -384,22 +431,24 @@ def test_service_answers_over_the_bus(router, paper):
             while not list(s_client.liveliness().get(keys.alive("t1", "planner"), timeout=1.0)):
                 assert time.monotonic() < deadline, "no liveliness token alive/planner"
             good = _ask(s_client, "t1", PlanRequest(start="first_goal", goal="second_goal", budget_s=BUDGET).encode())
-            assert good.ok and good.waypoints[-1].z == pytest.approx(0.66) and good.length > 5
+            assert good.ok and good.waypoints[-1].z == pytest.approx(BUILDING.mezzanine_z) and good.length > 5
             bad = _ask(s_client, "t1", b"\x00\x01garbage")
             assert not bad.ok and bad.code == "bad_request" and "msgpack" in bad.reason
             bad = _ask(s_client, "t1", msgpack.packb({"start": "robot_start", "goal": [1, 2]}))
             assert not bad.ok and bad.code == "bad_request" and "goal" in bad.reason
             empty = _ask(s_client, "t1", None)
             assert not empty.ok and empty.code == "bad_request"
-            wall = _ask(s_client, "t1", PlanRequest(start="robot_start", goal=Pose2(x=5.05, y=0.0)).encode())
+            wx, wy, _ = _inside("wall_east")
+            wall = _ask(s_client, "t1", PlanRequest(start="robot_start", goal=Pose2(x=wx, y=wy)).encode())
             assert wall.code == "goal_in_obstacle"
             zero = _ask(s_client, "t1", PlanRequest(start="robot_start", goal="first_goal", budget_s=0).encode())
             assert zero.code == "bad_budget"
             # still serving after all that; the client helper gets the same answers
             from services.planner.client import PlannerClient, PlannerUnreachable
             client = PlannerClient(s_client, "t1")
-            again = client.plan("robot_start", Pose2(x=0.64, y=-3.6), budget_s=BUDGET)
-            assert again.ok and again.waypoints[-1].y == pytest.approx(-3.6)
+            fx, fy = tmap.sites["first_goal"][:2]
+            again = client.plan("robot_start", Pose2(x=fx, y=fy), budget_s=BUDGET)
+            assert again.ok and again.waypoints[-1].y == pytest.approx(fy)
             assert client.plan("robot_start", "nowhere").code == "unknown_site"
             with pytest.raises(PlannerUnreachable, match="no reply"):
                 PlannerClient(s_client, "no-such-cell").plan_raw(b"", timeout=0.5)
@@ -411,11 +460,12 @@ def test_service_answers_over_the_bus(router, paper):
 def test_plan_cli_prints_and_draws(tmp_path, capsys):
     from services.cli import main
     png = tmp_path / "plan.png"
-    assert main(["plan", "--from", "robot_start", "--to", "1.8,2.6", "--png", str(png)]) == 0
+    hx, hy, hz, _ = load_or_build(PAPER).sites["stairs_head"]
+    assert main(["plan", "--from", "robot_start", "--to", f"{hx},{hy}", "--png", str(png)]) == 0
     out = capsys.readouterr().out
     assert out.startswith("path: ")
     rows = [line.split() for line in out.splitlines()[2:]]
-    assert float(rows[-1][2]) == pytest.approx(0.66)
+    assert float(rows[-1][2]) == pytest.approx(hz, abs=2e-3)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     assert main(["plan", "--from", "robot_start", "--to", "20,0"]) == 3
     assert "goal_outside_map" in capsys.readouterr().out
@@ -441,7 +491,7 @@ def test_planner_cli_serves_until_terminated(router, capsys):
             out = capsys.readouterr()
             assert "planner map" not in out.err  # no local map was loaded
             bus_reply = PlanReply.model_validate_json(out.out)
-            assert bus_reply.ok and bus_reply.waypoints[-1].x == pytest.approx(0.64)
+            assert bus_reply.ok and bus_reply.waypoints[-1].x == pytest.approx(load_or_build(PAPER).sites["first_goal"][0])
     finally:
         proc.terminate()
         rc = proc.wait(timeout=20)
