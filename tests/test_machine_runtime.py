@@ -311,3 +311,29 @@ def test_status_liveliness_and_commands(router, tmp_path, test_model):
                 rt.stop()
             sup.close()
         assert not list(s_test.liveliness().get(keys.alive(cell, "n"), timeout=1))
+
+
+def test_machine_clis_refuse_bad_arguments_with_reasons(router):
+    import subprocess
+    import sys
+
+    from services.robot.cli import TASKS  # noqa: F401  (the module imports without a bus)
+
+    def cli(*argv):
+        return subprocess.run([sys.executable, "-m", "services.cli", *argv], capture_output=True, text=True,
+                              timeout=60, cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+
+    out = cli("robot", "--task", "first", "--first-goal", "1", "--connect", router.endpoint)
+    assert out.returncode == 2 and "expected X,Y or X,Y,YAW" in out.stderr
+    out = cli("robot", "--task", "first", "--machine", "nobody", "--connect", router.endpoint)
+    assert out.returncode == 2 and "has no machine 'nobody'" in out.stderr
+    out = cli("robot", "--task", "first", "--body", "ros2", "--ros-namespace", "/bad name", "--connect", router.endpoint)
+    assert out.returncode == 2 and "invalid ROS 2 name" in out.stderr
+    out = cli("conveyor", "--speed", "2", "--connect", router.endpoint)
+    assert out.returncode == 2 and "--speed" in out.stderr
+    out = cli("deliver", "--second-goal", "a,b", "--connect", router.endpoint)
+    assert out.returncode == 2 and "expected numbers" in out.stderr
+    out = cli("deliver", "--connect", router.endpoint, "--timeout", "1")
+    assert out.returncode == 1 and "does not answer" in out.stderr
+    out = cli("ack", "--connect", router.endpoint, "--timeout", "1")
+    assert out.returncode == 1 and "does not answer" in out.stderr

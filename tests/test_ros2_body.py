@@ -124,3 +124,43 @@ def test_the_first_task_completes_with_a_standin_ros2_robot(router, tmp_path):
             text = standin.communicate(timeout=10)[0]
     assert "0 dropped" in text and " Twists taken" in text, text
     assert int(text.split(" Twists taken")[0].rsplit(" ", 1)[-1]) > 50
+
+
+def test_a_real_robot_in_fail_waits_for_the_operators_ack(router, tmp_path):
+    """A ROS 2 body cannot be stood up by software: after a failure (here: a goal inside a wall,
+    no path) the first task waits in Fail until `overseer ack`, then requests 17."""
+    ns = "/robot2"
+    with router.session() as session:
+        c = Cell(router, session, tmp_path)
+        standin = subprocess.Popen([sys.executable, "-m", "services.robot.ros2_standin", "--connect", router.endpoint,
+                                    "--namespace", ns, "--start=-3,-1.5,0", "--rate", "3"],
+                                   cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            c.supervisor(tmp_path / "j.sqlite")
+            c.planner()
+            c.robot("first", "--body", "ros2", "--ros-namespace", ns)
+            c.robot("second", "--body", "ros2", "--ros-namespace", ns)
+
+            def cli(*argv):
+                return subprocess.run([sys.executable, "-m", "services.cli", *argv, "--cell", "paper", "--connect",
+                                       router.endpoint], cwd=REPO, capture_output=True, text=True, timeout=60)
+
+            out = cli("ack")
+            assert out.returncode == 1 and "nothing to acknowledge: no machine is in Fail" in out.stderr, out.stderr
+            out = cli("deliver", "--first-goal", "0.64,-5.3")  # beyond the south wall
+            assert out.returncode == 0, out.stderr
+            assert c.wait(lambda: c.events() == [1, 0], 60, every=0.3), c.logs()
+            assert c.entries()[1].data["why"].startswith("no path")
+            assert c.wait(lambda: "ack" in c.status["first_task"].activity, 10), c.status["first_task"]
+            time.sleep(1.0)
+            assert c.events() == [1, 0]  # no software recovery: it waits
+            out = cli("deliver")
+            assert out.returncode == 1 and "first_task in Fail" in out.stderr, out.stderr
+            out = cli("ack")
+            assert out.returncode == 0 and "first_task: acknowledged" in out.stdout, (out.stdout, out.stderr)
+            assert c.wait(lambda: c.events() == [1, 0, 17], 20, every=0.3), c.logs()
+            assert c.entries()[2].data["why"] == "acknowledged by the operator"
+        finally:
+            c.close()
+            standin.terminate()
+            standin.communicate(timeout=10)

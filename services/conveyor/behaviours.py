@@ -3,8 +3,9 @@
   Idle     keeps the belt stopped and requests 19 ("moving box"); the supervisor grants it
            only right after the robot has docked (5), so the request waits, without
            polling, for the state publication that enables it.
-  Working  runs the belt until the box has left it onto the robot's tray (resting there,
-           at rest, for `handover_s`), stops, requests 7.  A box on the floor is reported as 2.
+  Working  runs the belt until the box has left it onto the robot's tray (on the tray,
+           its trailing face past the belt's end, at rest for `handover_s`), stops,
+           requests 7.  A box on the floor is reported as 2.
            With no box on the belt at the start it asks for one (sim: `spawn_box`).
   Fail     puts a new box on the belt (sim: `spawn_box`; a real belt: the operator, then
            `overseer ack`), then requests 15.
@@ -27,6 +28,9 @@ class BeltConfig:
     spawn_if_empty: bool = True
     resend_s: float = 0.5  # s between repeated speed commands
     still_speed: float = 0.03  # m/s: the box counts as at rest on the tray below this
+    belt_end_x: float | None = None  # m: the discharge end (site belt_end); the box must be past it
+    box_half: float = 0.15  # m: half the box's length along the belt
+    clearance: float = 0.01  # m: gap between the box's trailing face and the belt's end
 
 
 class _Belt(Behaviour):
@@ -79,8 +83,10 @@ class Working(_Belt):
             ok, why = self.belt.spawn_box()
             ctx.say(f"no box on the belt: {why}")
             return None
-        if s.box_present and s.box_on_tray and abs(s.box_speed) < self.config.still_speed:
-            # on the tray and at rest: it has left the belt (it may still touch the belt's end plate)
+        clear = (not s.box_on_belt or self.config.belt_end_x is None
+                 or s.box_x - self.config.box_half > self.config.belt_end_x + self.config.clearance)
+        if s.box_present and s.box_on_tray and clear and abs(s.box_speed) < self.config.still_speed:
+            # on the tray, entirely past the belt's end, at rest: handed over
             self.belt.stop()
             if self.handed is None:
                 self.handed = now

@@ -20,6 +20,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     parser.add_argument("--conveyor", default="belt", help="the {conveyor} key segment (default: %(default)s)")
     parser.add_argument("--speed", type=float, default=0.3, help="belt speed while working, m/s (<= 0.5)")
+    parser.add_argument("--world", default=None,
+                        help="world file with the site belt_end (default: models/worlds/<cell>.xml)")
+    parser.add_argument("--box-size", type=float, default=0.3, help="box length along the belt, m")
     parser.add_argument("--no-spawn", action="store_true",
                         help="never ask the simulation for a box when the belt is empty")
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -35,6 +38,13 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < args.speed <= 0.5:
         print(f"overseer conveyor: --speed must be in (0, 0.5] m/s, got {args.speed}", file=sys.stderr)
         return 2
+    from services.robot.places import load_places, world_file
+    try:
+        places = load_places(str(args.world or world_file(args.cell)))
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"overseer conveyor: {exc}", file=sys.stderr)
+        return 2
+    end = places.get("belt_end")
     try:
         automaton = load_automaton(args.model or args.cell, args.machine)
     except KeyError as exc:
@@ -51,8 +61,9 @@ def run(args: argparse.Namespace) -> int:
             belt = SimBelt(session, args.cell, args.conveyor)
             belt.start()
             runtime = MachineRuntime(session, args.cell, args.machine, automaton,
-                                     conveyor_behaviours(belt, BeltConfig(speed=args.speed,
-                                                                          spawn_if_empty=not args.no_spawn)))
+                                     conveyor_behaviours(belt, BeltConfig(
+                                         speed=args.speed, spawn_if_empty=not args.no_spawn,
+                                         belt_end_x=None if end is None else end.x, box_half=args.box_size / 2)))
             belt.on_state(lambda _s: runtime.wake())
             runtime.start()
             print(f"overseer conveyor: {args.machine} on cell {args.cell}, belt {args.conveyor}", flush=True)

@@ -274,39 +274,55 @@ class Walk(RobotBehaviour):
 
 
 class Recover(RobotBehaviour):
-    """Fail: stand the body up again (software if it can, else the operator and `ack`), then want `event`."""
+    """Fail: stand the body up again, then want `event`.
 
-    def __init__(self, kit: Kit, event: int):
+    A body that can be stood up by software (sim: `reset_robot`) is, once its fall has
+    come to rest; if it is not standing a few seconds later it is tried again, up to
+    `attempts` times.  Otherwise (a real robot, or every attempt failed) the machine waits
+    for an operator to stand it up and run `overseer ack`.
+    """
+
+    def __init__(self, kit: Kit, event: int, attempts: int = 3, settle_s: float = 1.0, stand_s: float = 5.0):
         super().__init__(kit)
-        self.event = event
+        self.event, self.attempts, self.settle_s, self.stand_s = event, attempts, settle_s, stand_s
 
     def on_enter(self, ctx: Context, resumed: bool) -> None:
         self.body.stop()
-        self.tried = False
-        self.ready = False
+        self.tries = 0
+        self.reset_at: float | None = None
         self.acked = False
+        self.settled = Steady(self.settle_s)
         self.standing = Steady(1.0)
+        self.entered = ctx.now()
         self.activity = "recovering the body"
 
     def tick(self, ctx: Context):
-        if not self.tried:
-            self.tried = True
-            if self.body.can_recover:
-                ok, why = self.body.recover()
-                self.ready = ok
-                self.activity = why if ok else f"{why}; waiting for an operator: `overseer ack`"
-            else:
-                self.activity = ("waiting for an operator to stand the robot up and clear the cell, "
-                                 "then `overseer ack`")
-        if not (self.ready or self.acked):
-            return None
         r = self.reading(ctx)
         if r is None:
             return None
+        now = ctx.now()
         up = not r.fallen and (r.height is None or r.height > STANDING)
-        if self.standing.update(up, ctx.now()):
-            return self.event, {"why": "recovered" if self.ready else "acknowledged by the operator", **_pose(r)}
-        ctx.say("waiting for the body to stand" if not r.fallen else "the body is still down")
+        if self.standing.update(up and (self.acked or self.reset_at is not None), now):
+            return self.event, {"why": "acknowledged by the operator" if self.acked else "recovered",
+                                "resets": self.tries, **_pose(r)}
+        if self.acked or not self.body.can_recover or self.tries >= self.attempts:
+            if not self.acked:
+                self.activity = ("waiting for an operator to stand the robot up and clear the cell, then "
+                                 "`overseer ack`" + (f" ({self.tries} software resets did not work)"
+                                                     if self.tries else ""))
+            return None
+        if self.reset_at is None or (now - self.reset_at > self.stand_s and not up):
+            # wait for the fall to end (at rest, or a few seconds), then stand it up
+            if not (self.settled.update(at_rest(r), now) or now - self.entered > 3 * self.settle_s + 2.0):
+                ctx.say("waiting for the fall to come to rest")
+                return None
+            self.tries += 1
+            ok, why = self.body.recover()
+            self.reset_at = now
+            self.settled = Steady(self.settle_s)
+            self.activity = f"{why} (attempt {self.tries}/{self.attempts})"
+        else:
+            ctx.say("waiting for the body to stand")
         return None
 
     def on_command(self, ctx: Context, command: MachineCommand):
@@ -385,25 +401,38 @@ def recall_goal(ctx: Context, event: int) -> tuple[float, float, float | None] |
 
 
 class Dock(RobotBehaviour):
-    """Slow approach to the docking pose, then lower the body; want 5.  Fall/no progress → 0."""
+    """Slow approach to the docking pose, then lower the body; want 5.  Fall/no progress → 0.
 
-    def __init__(self, kit: Kit, timeout_s: float = 60.0):
+    Stopping the gait and lowering the trunk shift the body backwards by a few
+    centimetres, so the approach aims `lead` m beyond the docking pose along its heading
+    and lowers as soon as it is there.  A lowered pose more than `tol` off the docking
+    pose is a failed docking (reported as 0: standing up again next to the belt's end is
+    not safe).
+    """
+
+    def __init__(self, kit: Kit, timeout_s: float = 60.0, tol: float = 0.10, lead: float = 0.03):
         super().__init__(kit)
-        self.timeout_s = timeout_s
+        self.timeout_s, self.tol, self.lead = timeout_s, tol, lead
 
     def on_enter(self, ctx: Context, resumed: bool) -> None:
         d = self.kit.places["dock"]
-        self.servo = PoseServo(d.x, d.y, d.yaw, speed=self.kit.config.dock_speed)
+        self.dock = (d.x, d.y, d.yaw)
+        self.target = (d.x + self.lead * math.cos(d.yaw), d.y + self.lead * math.sin(d.yaw))
+        self._approach(ctx)
+        r = self.body.reading
+        if resumed and r is not None and r.mode == "lie" and self.error(r) < 0.08:
+            self.phase = "lower"  # restarted while lowering at the dock: finish lowering
+        self.activity = "docking: slow approach to the belt's end"
+
+    def _approach(self, ctx: Context) -> None:
+        self.servo = PoseServo(self.target[0], self.target[1], self.dock[2], speed=self.kit.config.dock_speed)
         self.phase = "approach"
         self.t0 = ctx.now()
         self.still = Steady(0.5)
-        self.low = Steady(0.5)
-        r = self.body.reading
-        if resumed and r is not None and r.mode == "lie":
-            ex, ey, eyaw = self.servo.error(r.x, r.y, r.yaw)
-            if math.hypot(ex, ey) < 0.08:
-                self.phase = "lower"  # restarted while lowering at the dock: finish lowering
-        self.activity = "docking: slow approach to the belt's end"
+        self.low = Steady(1.0)
+
+    def error(self, r: BodyReading) -> float:
+        return math.hypot(r.x - self.dock[0], r.y - self.dock[1])
 
     def observe(self, ctx: Context) -> None:
         r = self.body.reading
@@ -420,8 +449,12 @@ class Dock(RobotBehaviour):
             ex, ey, eyaw = self.servo.error(r.x, r.y, r.yaw)
             close = math.hypot(ex, ey) < 0.06 and abs(eyaw) < 0.08
             if cmd.done or (close and now - self.t0 > 0.5 * self.timeout_s):
-                self.body.stop()
-                self.phase = "settle"
+                if self.body.has_posture:
+                    self.body.lie()  # lower at once: stopping first would let the gait drift
+                    self.phase = "lower"
+                else:
+                    self.body.stop()
+                    self.phase = "settle"
                 return None
             if now - self.t0 > self.timeout_s:
                 self.body.stop()
@@ -433,20 +466,29 @@ class Dock(RobotBehaviour):
         if self.phase == "settle":
             self.body.stop()
             if self.still.update(at_rest(r), now):
-                if not self.body.has_posture:
-                    return 5, {"why": "in the docking pose (this body cannot lower itself)", **_pose(r)}
-                self.phase = "lower"
+                return 5, {"why": "in the docking pose (this body cannot lower itself)", **_pose(r)}
             ctx.say("docking: coming to rest in the pose")
             return None
         self.body.lie()
         ctx.say("docking: lowering the body under the belt's end")
-        low = r.height is not None and r.height < LYING and abs(r.vx) < STILL_V
-        if self.low.update(low, now):
-            return 5, {"why": "docked", "tray_z": None if r.tray_z is None else round(r.tray_z, 3), **_pose(r)}
-        return None
+        low = r.height is not None and r.height < LYING and at_rest(r)
+        if not self.low.update(low, now):
+            return None
+        err = self.error(r)
+        if err > self.tol:
+            # standing up again at the belt is not safe (the tray is next to the belt's end): fail
+            ctx.report(0, why=f"docking: {err:.3f} m off the docking pose after lowering", **_pose(r))
+            return None
+        return 5, {"why": "docked", "error_m": round(err, 3),
+                   "tray_z": None if r.tray_z is None else round(r.tray_z, 3), **_pose(r)}
 
     def hold(self, ctx: Context) -> None:
         self.body.stop()  # keeps a lowered body lowered
+
+    def detail(self) -> dict[str, Any]:
+        d = super().detail()
+        d["phase"] = self.phase
+        return d
 
 
 def first_task_behaviours(kit: Kit) -> dict[str, Callable[[], Behaviour]]:
