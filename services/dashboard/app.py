@@ -125,8 +125,16 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
         after = _after(request)
 
         async def stream():
+            view.viewers += 1
+            try:
+                yield "retry: 2000\n\n"
+                async for chunk in updates():
+                    yield chunk
+            finally:
+                view.viewers -= 1
+
+        async def updates():
             last_version, last_sent, sent_log = -1, 0.0, after
-            yield "retry: 2000\n\n"
             while True:
                 if await request.is_disconnected():
                     return

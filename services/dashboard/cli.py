@@ -21,8 +21,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to listen on; 0.0.0.0 for every interface (default: %(default)s)")
     parser.add_argument("--model", default=None, help="built-in model name or model file (default: the cell name)")
-    parser.add_argument("--snapshot-every", type=float, default=2.0,
-                        help="seconds between world snapshots from the physics service (default: %(default)s)")
+    parser.add_argument("--snapshot-every", type=float, default=3.0,
+                        help="seconds between world snapshots from the physics service, taken only while a page "
+                             "is open: the physics service renders on its simulation thread (default: %(default)s)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 

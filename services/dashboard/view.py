@@ -51,9 +51,9 @@ class Snapshot:
 class CellView:
     """The live picture of one cell, fed by one Zenoh session (opened and re-opened here)."""
 
-    def __init__(self, cell: Cell, cell_name: str, options: BusOptions, *, snapshot_every: float = 2.0,
+    def __init__(self, cell: Cell, cell_name: str, options: BusOptions, *, snapshot_every: float = 3.0,
                  state_every: float = 1.0, timeout: float = 2.0, robot: str = "robot",
-                 snapshot_size: tuple[int, int] = (800, 500)):
+                 snapshot_size: tuple[int, int] = (720, 450)):
         self.model = cell
         self.cell = cell_name
         self.options = options
@@ -95,6 +95,7 @@ class CellView:
         self._journal_seen = 0  # highest supervisor_seq in the log
         self._last_waiting: dict[str, str] = {}
         self.listeners: list[Callable[[], None]] = []
+        self.viewers = 0  # open event streams (pages); snapshots are taken only while > 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "CellView":
@@ -371,6 +372,12 @@ class CellView:
             with self._lock:
                 self.snapshot_error = "the physics service is not running"
             return
+        if self.viewers <= 0:
+            # the physics service renders on its simulation thread: a picture costs the world
+            # time, so take none while no page is open
+            with self._lock:
+                self.snapshot_error = "" if self.snapshot else "snapshots are taken only while a page is open"
+            return
         w, h = self.snapshot_size
         try:
             replies = list(s.get(keys.sim_query(self.cell, "snapshot"),
@@ -504,6 +511,7 @@ class CellView:
                 "snapshot_error": self.snapshot_error,
                 "plan": self.plan,
                 "log_last": self._next_id - 1,
+                "viewers": self.viewers,
             }
         out["actions"] = availability(self, out)
         return out
