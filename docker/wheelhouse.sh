@@ -26,7 +26,7 @@ if [ ! -f "$house/.complete" ]; then
 import tomllib
 print(" ".join(f"'{d}'" if False else d.replace(" ", "") for d in tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]))
 PYEOF
-) >&2
+) >"$CACHE/wheelhouse.log" 2>&1 || { grep -v 'is ignored: it is neither' "$CACHE/wheelhouse.log" | tail -30 >&2; exit 1; }
   touch "$house/.complete"
   echo "wheelhouse: $(ls "$house" | wc -l) wheels, $(du -sh "$house" | cut -f1) in $(( $(date +%s) - t0 )) s" >&2
 else

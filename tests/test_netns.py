@@ -2,7 +2,13 @@
 namespaces joined by veth pairs (addresses exist only inside those namespaces), and a
 partition of the supervisor's namespace for several seconds.
 
-The machine side plays the paper's nominal run 1-3-5-19-7-21-9-11-13 the way the machine
+With every machine service in the tree, a second test runs the whole delivery that way:
+physics, planner, conveyor and both robot tasks in the machines' namespace, the
+supervisor alone in its own, partitioned for several seconds in the middle of the
+delivery; nothing is decided during the partition, events flow again after it, and (with
+OVERSEER_E2E=1, which also requires liveness) the delivery completes.
+
+In the first test the machine side plays the paper's nominal run 1-3-5-19-7-21-9-11-13 the way the machine
 runtime does (a controllable event only after an accepted reply; an unreachable
 supervisor means wait and resend the same seq).  Checks: during the partition no
 controllable event is accepted (neither in the machine's replies nor in the journal),
@@ -202,5 +208,104 @@ def test_event_flow_across_namespaces_with_a_partitioned_supervisor(tmp_path):
         assert any(x["t_reply"] >= t_up for x in accepted)
         print(f"netns: partition {PARTITION_S:.0f} s, {len(tried)} unreachable attempts during it, "
               f"{len(accepted)} events granted, first after the heal {min(x['t_reply'] for x in accepted if x['t_reply'] >= t_up) - t_up:.2f} s later")
+    finally:
+        net.down()
+
+
+WATCH = r"""
+import json, sys, time
+from services.common.session import BusOptions, open_session
+from services.common.protocol.supervisor import LogEntry
+from services.supervisor.client import SupervisorClient, SupervisorUnreachable
+endpoint, out, timeout = sys.argv[1], sys.argv[2], float(sys.argv[3])
+deadline = time.monotonic() + timeout
+with open(out, "a") as f, open_session(BusOptions(connect=[endpoint])) as s:
+    def on_log(sample):
+        e = LogEntry.decode(sample.payload.to_bytes())
+        f.write(json.dumps({"kind": "published", "seen": time.time(), **e.model_dump(mode="json")}) + "\n"); f.flush()
+    sub = s.declare_subscriber("overseer/paper/supervisor/log", on_log)
+    c = SupervisorClient(s, "paper", timeout=2.0)
+    done = False
+    while time.monotonic() < deadline and not done:
+        time.sleep(0.5)
+        try:
+            done = any(e.event == 13 for e in c.log(since=0))
+        except SupervisorUnreachable:
+            pass
+    entries = []
+    for _ in range(50):
+        try:
+            entries = c.log(since=0); break
+        except SupervisorUnreachable:
+            time.sleep(0.5)
+    f.write(json.dumps({"kind": "journal", "delivered": done, "entries": [e.model_dump(mode="json") for e in entries]}) + "\n")
+    sub.undeclare(); c.close()
+sys.exit(0 if done else 1)
+"""
+
+
+def _machines_available() -> bool:
+    from services.bringup.cell import cell_services
+    specs = cell_services("paper", endpoint="-", journal="-")
+    return all(specs[n].available() for n in ("physics", "planner", "conveyor", "first_task", "second_task"))
+
+
+@pytest.mark.slow
+def test_delivery_across_namespaces_survives_a_supervisor_partition(tmp_path):
+    reason = _netns_available()
+    if reason:
+        pytest.skip(reason)
+    if not _machines_available():
+        pytest.skip("needs every machine service (physics, planner, conveyor, first and second task)")
+    net = Net()
+    try:
+        net.up()
+        net.spawn("r", ["-m", "services.cli", "router", "--listen", "tcp/0.0.0.0:7447"], tmp_path / "router.log")
+        net.wait_port("m", "10.231.2.1", 7447)
+        net.wait_port("s", "10.231.1.1", 7447)
+        e_s, e_m = net.endpoint("s"), net.endpoint("m")
+        net.spawn("s", ["-m", "services.cli", "supervisor", "--model", "paper", "--cell", "paper", "--connect", e_s,
+                        "--journal", str(tmp_path / "journal.sqlite")], tmp_path / "supervisor.log")
+        for name, argv in (("physics", ["physics", "--rate", "max"]), ("planner", ["planner"]),
+                           ("conveyor", ["conveyor"]), ("first_task", ["robot", "--task", "first"]),
+                           ("second_task", ["robot", "--task", "second"])):
+            net.spawn("m", ["-m", "services.cli", *argv, "--cell", "paper", "--connect", e_m], tmp_path / f"{name}.log")
+        out = tmp_path / "watch.jsonl"
+        budget = "600" if os.environ.get("OVERSEER_E2E") == "1" else "200"
+        watch = net.spawn("m", ["-c", WATCH, e_m, str(out), budget], tmp_path / "watch.log")
+        deliver = ["ip", "netns", "exec", net.ns["m"], sys.executable, "-m", "services.cli", "deliver",
+                   "--cell", "paper", "--connect", e_m]
+        deadline = time.monotonic() + 180
+        while subprocess.run(deliver, cwd=REPO, capture_output=True, timeout=60).returncode != 0:
+            assert time.monotonic() < deadline, "overseer deliver never succeeded"
+            time.sleep(1)
+        # partition the supervisor once the first goal is reached (the robot docks meanwhile)
+        deadline = time.monotonic() + 300
+        while not any(x.get("event") == 3 for x in _lines(out) if x["kind"] == "published"):
+            assert watch.poll() is None and time.monotonic() < deadline, (tmp_path / "watch.log").read_text()
+            time.sleep(0.1)
+        net.partition("s", down=True)
+        t_down = time.time()
+        time.sleep(PARTITION_S)
+        t_up = time.time()
+        net.partition("s", down=False)
+        code = watch.wait(timeout=700)
+        journal = [x for x in _lines(out) if x["kind"] == "journal"][0]["entries"]
+        delivered = code == 0
+        if os.environ.get("OVERSEER_E2E") == "1":
+            assert delivered, f"no delivery after the partition healed: {[e['event'] for e in journal]}"
+        during = [e for e in journal if t_down + 0.2 < e["at"] < t_up]
+        assert not during, f"decided during the partition: {during}"
+        assert any(e["at"] >= t_up for e in journal), "nothing happened after the heal"
+        assert not delivered or journal[-1]["event"] == 13
+        from des.model import load_cell
+
+        from services.bringup import checks
+        entries = [checks.Entry.of(e) for e in journal]
+        assert checks.safety(load_cell("paper"), entries) == []
+        published = [checks.Entry.of(x) for x in _lines(out) if x["kind"] == "published"]
+        assert checks.consistency(entries, published) == ([], [])
+        print(f"netns delivery: {'delivered' if delivered else 'not delivered'}, {len(journal)} events, "
+              f"partition {PARTITION_S:.0f} s after event 3")
     finally:
         net.down()

@@ -58,6 +58,7 @@ class BusWatcher:
         self.sim_time: float | None = None
         self.state: SupervisorState | None = None
         self._next = 1  # next supervisor_seq to hand to on_entry
+        self.poll_every = 2.0  # s without publications between looks at the log queryable
         self._cond = threading.Condition()
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._decls: list[Any] = []
@@ -123,9 +124,10 @@ class BusWatcher:
 
     # ------------------------------------------------------------------ ordered stream
     def _dispatch(self) -> None:
+        last_poll = time.monotonic()
         while not self._stop.is_set():
             try:
-                item = self._q.get(timeout=1.0)
+                item = self._q.get(timeout=0.5)
             except queue.Empty:
                 item = "tick"
             if item is None:
@@ -136,6 +138,11 @@ class BusWatcher:
                     self.entries.setdefault(item.supervisor_seq, item)
                 if item.supervisor_seq > self._next:
                     self._fill(item.supervisor_seq - 1)
+            elif time.monotonic() - last_poll >= self.poll_every:
+                # publications can be dropped under load (and the last one has no successor to
+                # reveal the gap): ask the log queryable for anything beyond what was handed out
+                last_poll = time.monotonic()
+                self._fill(self._next + 99)
             self._emit()
 
     def _fill(self, upto: int) -> None:
