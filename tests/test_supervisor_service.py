@@ -467,7 +467,7 @@ def test_batches_go_through_the_writer_thread_in_order(module_router, tmp_path):
     still one gapless, ordered journal, and every reply after its commit."""
     from services.common.protocol.supervisor import Decision, EventSubmission
     line = CompiledModel(load_cell("bench_line"))
-    c = Cell(module_router, line, tmp_path / "j.sqlite", rate_limit=0)
+    c = Cell(module_router, line, tmp_path / "j.sqlite", rate_limit=0, overlap_commits=True)
     try:
         q = c._cli_session.declare_querier(keys.supervisor_event(c.name, "station1"), timeout=10)
         pending = [q.get(payload=EventSubmission(seq=i + 1, event=(101, 103)[i % 2], kind="request").encode())

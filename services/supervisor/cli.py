@@ -40,6 +40,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--burst", type=int, default=100, help="burst size of the rate limit (default: %(default)s)")
     parser.add_argument("--snapshot-every", type=int, default=1000,
                         help="journal entries between snapshots (default: %(default)s)")
+    parser.add_argument("--overlap-commits", action="store_true",
+                        help="commit batches on a writer thread while deciding the next (helps with spare "
+                             "CPU cores; costs CPU on a busy 2-core machine)")
     parser.add_argument("--reason", default="", help="reset: why (recorded in the journal)")
     parser.add_argument("--timeout", type=float, default=5.0, help="reset: seconds to wait for the reply")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -97,7 +100,8 @@ def _run(args, model, journal_path: str) -> int:
     try:
         with open_session(BusOptions.from_args(args)) as session:
             service = SupervisorService(session, args.cell, model, journal, rate_limit=args.rate_limit,
-                                        burst=args.burst, repair=args.repair)
+                                        burst=args.burst, repair=args.repair,
+                                        overlap_commits=args.overlap_commits)
             try:
                 rec = service.start()
             except JournalError as exc:

@@ -97,7 +97,7 @@ class SupervisorService:
     def __init__(self, session: zenoh.Session, cell: str, model: CompiledModel, journal: Journal, *,
                  rate_limit: float = 200.0, burst: int = 100, max_batch: int = 1024,
                  channel_capacity: int = 8192, repair: bool = False,
-                 exclusive_wait: float | None = 15.0) -> None:
+                 exclusive_wait: float | None = 15.0, overlap_commits: bool = False) -> None:
         self.session = session
         self.cell = keys.segment(cell, "cell")
         self.model = model
@@ -108,6 +108,10 @@ class SupervisorService:
         self.channel_capacity = channel_capacity
         self.repair = repair
         self.exclusive_wait = exclusive_wait
+        # True: batches are committed by the writer thread while the next one is decided.
+        # Off by default: on a 2-core machine the extra thread hand-offs cost more CPU
+        # (~40-60 us per decision measured) than the overlap gains; worth it with spare cores.
+        self.overlap_commits = overlap_commits
         self._lock = threading.Lock()  # the engine: decision batches and resets
         self._commit_lock = threading.Lock()  # the journal writer: one commit at a time, in order
         self._pending = 0  # items handed to the writer thread and not yet committed
@@ -432,7 +436,7 @@ class SupervisorService:
                         return
                     # a lone submission is committed right here (latency); a batch goes to the
                     # writer so that its fsync overlaps with deciding the next one (throughput)
-                    if not self._dispatch(self._decide(batch), inline=len(batch) == 1):
+                    if not self._dispatch(self._decide(batch), inline=len(batch) == 1 or not self.overlap_commits):
                         return
         finally:
             try:
