@@ -326,6 +326,20 @@ def _inside(*names):
     return (float(x), float(y), None)
 
 
+def test_without_the_stairs_the_second_floor_is_unreachable(tmp_path, monkeypatch):
+    """The same fixture world with its steps removed: the mezzanine face (0.66 m) is a wall,
+    not a step, so the second floor can no longer be reached."""
+    monkeypatch.setenv("OVERSEER_CACHE", str(tmp_path / "cache"))
+    world = tmp_path / "no_stairs.xml"
+    text = "\n".join(line for line in FIXTURE.read_text().splitlines() if 'name="step' not in line)
+    world.write_text(text)
+    tmap = load_or_build(WorldSpec(world, 0))
+    planner = Planner(tmap)
+    res = planner.plan(site(tmap, "robot_start"), site(tmap, "second_goal"), BUDGET)
+    assert not res.ok and res.code == "unreachable", res.reason
+    assert planner.plan(site(tmap, "robot_start"), site(tmap, "first_goal"), BUDGET).ok
+
+
 @pytest.mark.parametrize("goal,code", [
     (_inside("belt_bed"), "goal_in_obstacle"),           # on the conveyor
     (_inside("wall_east"), "goal_in_obstacle"),          # inside the east wall
