@@ -24,6 +24,18 @@ DENSE_CODE_LIMIT = 1 << 27
 CHUNK_CELLS = 1 << 22
 
 
+def sorted_unique(values) -> np.ndarray:
+    """Sorted distinct values. Same as np.unique, which in numpy 2.3+ goes through
+    a hash table that is up to ~100x slower than sorting on large int arrays."""
+    arr = np.sort(np.asarray(values).ravel())
+    if arr.size < 2:
+        return arr
+    keep = np.empty(arr.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(arr[1:], arr[:-1], out=keep[1:])
+    return arr[keep]
+
+
 def gather_edges(indptr: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Positions of all CSR entries of `rows`, row after row, in row order."""
     starts = indptr[rows]
@@ -45,7 +57,7 @@ def bfs_mask(indptr: np.ndarray, nbrs: np.ndarray, sources: np.ndarray,
     """
     n = len(indptr) - 1
     seen = np.zeros(n, dtype=bool)
-    frontier = np.unique(np.asarray(sources, dtype=np.int64))
+    frontier = sorted_unique(np.asarray(sources, dtype=np.int64))
     if allowed is not None and not keep_sources:
         frontier = frontier[allowed[frontier]]
     seen[frontier] = True
@@ -246,12 +258,17 @@ def explore(sizes: Sequence[int], tables: Sequence[np.ndarray],
             unknown = idx < 0
             if unknown.any():
                 cand = dcodes[unknown]
-                uniq, firstpos = np.unique(cand, return_index=True)
-                new = uniq[np.argsort(firstpos, kind="stable")]
+                uniq, firstpos, inverse = np.unique(cand, return_index=True,
+                                                    return_inverse=True)
+                order = np.argsort(firstpos, kind="stable")
+                new = uniq[order]
+                rank = np.empty(order.size, dtype=np.int64)
+                rank[order] = np.arange(order.size)
                 index.add(new, count)
+                idx = idx.astype(np.int64, copy=False)
+                idx[unknown] = count + rank[inverse.ravel()]
                 count += new.size
                 level_new.append(new)
-                idx = index.lookup(dcodes)
             cols_parts.append(cols.astype(col_dtype))
             dst_parts.append(idx.astype(np.int32 if count < 1 << 31 else np.int64))
         frontier = np.concatenate(level_new) if level_new else np.zeros(0, dtype=np.int64)

@@ -18,6 +18,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from des._engine import sorted_unique
+
 __all__ = ["Automaton"]
 
 
@@ -77,7 +79,7 @@ class Automaton:
                 raise ValueError(f"{name}: a boolean `marked` mask needs {n_states} entries, "
                                  f"got shape {marked_in.shape}")
             marked_in = np.flatnonzero(marked_in)
-        marked_arr = np.unique(marked_in.astype(np.int64))
+        marked_arr = sorted_unique(marked_in.astype(np.int64))
         if marked_arr.size and (marked_arr[0] < 0 or marked_arr[-1] >= n_states):
             bad = int(marked_arr[0] if marked_arr[0] < 0 else marked_arr[-1])
             raise ValueError(f"{name}: marked state {bad} out of range 0..{n_states - 1}")
@@ -92,7 +94,7 @@ class Automaton:
         if _trusted and alphabet is not None:
             used = np.zeros(0, dtype=np.int64)  # caller guarantees events ⊆ alphabet
         elif len(arr):
-            used = np.unique(arr[:, 1])
+            used = sorted_unique(arr[:, 1])
         else:
             used = np.zeros(0, dtype=np.int64)
         if alphabet is None:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from des._engine import discovery_trace, explore
+from des._engine import discovery_trace, explore, sorted_unique
 from des.automaton import Automaton
 from des.product import global_tables, meet
 from des.reach import is_nonblocking
@@ -52,10 +52,10 @@ def _pair_product(plant: Automaton, sup: Automaton, prune=None):
 
 def _columns(a: Automaton, events) -> np.ndarray:
     """a's successor table restricted to `events` (-1 for events a does not know)."""
-    out = np.full((a.n_states, len(events)), -1, dtype=np.int64)
-    for j, e in enumerate(events):
-        if e in a.event_index:
-            out[:, j] = a.table[:, a.event_index[e]]
+    out = np.full((a.n_states, len(events)), -1, dtype=a.table.dtype)
+    ks = [k for k, e in enumerate(events) if e in a.event_index]
+    if ks:
+        out[:, ks] = a.table[:, [a.event_index[events[k]] for k in ks]]
     return out
 
 
@@ -109,7 +109,7 @@ def condat(plant: Automaton, sup: Automaton) -> dict[int, tuple[int, ...]]:
     for j in range(len(ctrl)):
         hit = np.flatnonzero((c_plant[g, j] >= 0) & (c_sup[s, j] < 0))
         keys.append(s[hit] * len(ctrl) + j)
-    keys = np.unique(np.concatenate(keys))          # sorted by (state, event)
+    keys = sorted_unique(np.concatenate(keys))      # sorted by (state, event)
     if keys.size == 0:
         return out
     states, cols = np.divmod(keys, len(ctrl))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from des._engine import sorted_unique
 from des.automaton import Automaton
 from des.reach import reachable, subautomaton
 
@@ -33,7 +34,7 @@ def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
     cls = a.marked_mask.astype(np.int64)
     if n == 0:
         return cls
-    n_cls = int(np.unique(cls).size)
+    n_cls = int(sorted_unique(cls).size)
     rounds = 0
     limit = int(MOORE_ROUNDS_PER_LOG2 * np.log2(n + 2))
     while method != "hopcroft":
@@ -125,7 +126,7 @@ def minstate(a: Automaton, *, name: str | None = None, numbering: str = "bfs") -
     is_rep[rep] = True
     rows = r.transitions[is_rep[r.transitions[:, 0]]]
     trans = np.stack((cls[rows[:, 0]], rows[:, 1], cls[rows[:, 2]]), axis=1)
-    q = Automaton(n_cls, trans, np.unique(cls[r.marked]), int(cls[r.initial]),
+    q = Automaton(n_cls, trans, sorted_unique(cls[r.marked]), int(cls[r.initial]),
                   alphabet=r.alphabet, controllable=r.controllable, name=name,
                   event_names=r.event_names)
     if numbering == "tct":

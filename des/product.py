@@ -47,14 +47,17 @@ def merged_event_names(automata: Sequence[Automaton]) -> dict[int, str]:
 
 def global_tables(automata: Sequence[Automaton], events: Sequence[int]) -> list[np.ndarray]:
     """Each component's successor table over the global event list (-1 if undefined)."""
-    events = np.asarray(events, dtype=np.int64)
+    events = [int(e) for e in events]
     out = []
     for a in automata:
-        tab = np.full((a.n_states, events.size), -1, dtype=np.int64)
-        for j, e in enumerate(a.alphabet):
-            k = int(np.searchsorted(events, e))
-            if k < events.size and events[k] == e:
-                tab[:, k] = a.table[:, j]
+        if tuple(events) == a.alphabet:
+            out.append(a.table)               # no copy: same columns
+            continue
+        ks = [k for k, e in enumerate(events) if e in a.event_index]
+        js = [a.event_index[events[k]] for k in ks]
+        tab = np.full((a.n_states, len(events)), -1, dtype=a.table.dtype)
+        if ks:
+            tab[:, ks] = a.table[:, js]
         out.append(tab)
     return out
 
