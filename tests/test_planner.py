@@ -366,6 +366,27 @@ def test_invalid_starts(paper):
     assert res.ok, res.reason
 
 
+def test_start_tolerance_gets_a_drifted_robot_off_the_belt(paper):
+    tmap, planner = paper
+    x, y, _z, yaw = tmap.sites["dock"]
+    belt_side = math.copysign(1.0, BUILDING.centre("belt_bed")[0] - x)
+    drifted = (x + 0.05 * belt_side, y, yaw + 0.06)  # 5 cm toward the belt, 3.4 deg turned
+    g = site(tmap, "second_goal")
+    assert planner.plan(drifted, g, BUDGET).code == "start_in_obstacle"
+    res = planner.plan(drifted, g, BUDGET, start_tolerance=0.2)
+    assert res.ok, res.reason
+    w0, w1 = res.waypoints[0], res.waypoints[1]
+    assert (w0.x, w0.y, w0.yaw) == pytest.approx(drifted)
+    assert 0.0 < res.start_offset <= 0.2 and res.start_offset == pytest.approx(math.hypot(w1.x - w0.x, w1.y - w0.y))
+    # from the free pose on, the path is sound
+    rest = type(res)(ok=True, waypoints=res.waypoints[1:])
+    assert_path_sound(tmap, planner, rest)
+    # too far in to get out within the tolerance: still refused, with the reason
+    deep = (float(BUILDING.centre("belt_bed")[0]), y, yaw)
+    res = planner.plan(deep, g, BUDGET, start_tolerance=0.2)
+    assert res.code == "start_in_obstacle" and "no free pose is within 0.20 m" in res.reason
+
+
 @pytest.mark.parametrize("budget", [0.0, -1.0, float("nan")])
 def test_bad_budget(paper, budget):
     tmap, planner = paper
@@ -391,6 +412,8 @@ def test_request_schema_reasons():
         PlanRequest.decode(PlanRequest(start="a", goal="b").model_copy(update={"budget_s": 99.0}).encode())
     with pytest.raises(WireError, match="start"):
         PlanRequest.decode(msgpack.packb({"start": {"x": 1.0}, "goal": "b"}))
+    with pytest.raises(WireError, match="start_tolerance"):
+        PlanRequest.decode(msgpack.packb({"start": "a", "goal": "b", "start_tolerance": 2.0}))
     with pytest.raises(WireError, match="not msgpack|msgpack map"):
         PlanRequest.decode(b"\xc1\xc1")
     r = PlanRequest.decode(PlanRequest(start=Pose2(x=1, y=2), goal="second_goal", budget_s=0.5).encode())

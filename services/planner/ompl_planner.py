@@ -68,6 +68,7 @@ class PlanResult:
     plan_s: float = 0.0          # wall time of the whole query
     solve_s: float = 0.0         # of which inside OMPL's solve
     reference_length: float = 0.0  # the any-angle grid lower bound used to stop early
+    start_offset: float = 0.0    # m from the asked start to the free pose planned from (start_tolerance)
     #: wall time per phase: checks, reference, setup, solve, simplify, post
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -174,12 +175,66 @@ class Planner:
 
     # --- planning ----------------------------------------------------------------------
     def plan(self, start: tuple[float, float, float | None], goal: tuple[float, float, float | None],
-             budget_s: float) -> PlanResult:
+             budget_s: float, start_tolerance: float = 0.0) -> PlanResult:
+        """A path from start to goal, (x, y, yaw or None).  With start_tolerance > 0 a start
+        whose footprint does not fit (a robot that drifted against the belt while docking)
+        is replaced by the nearest free pose within that distance; the path then begins
+        with the asked start, and its first motion (to that free pose) is the one motion
+        not checked against the map: see PlanResult.start_offset."""
         t0 = time.perf_counter()
         try:
+            if start_tolerance > 0 and self._start_blocked(start):
+                snapped = self._snap(start, start_tolerance)
+                if snapped is None:
+                    raise PlanFailure("start_in_obstacle",
+                                      f"the footprint at start ({start[0]:.3f}, {start[1]:.3f}) overlaps a wall, "
+                                      f"an edge or a drop, and no free pose is within {start_tolerance:.2f} m"
+                                      f"{self._nearest_hint(start[0], start[1])}")
+                res = self._plan(snapped, goal, budget_s, t0)
+                x, y, yaw = start
+                first = Waypoint(float(x), float(y), float(self.map.surface(x, y)),
+                                 float(snapped[2] if yaw is None else yaw))
+                res.waypoints.insert(0, first)
+                res.start_offset = math.hypot(snapped[0] - x, snapped[1] - y)
+                res.length += res.start_offset
+                return res
             return self._plan(start, goal, budget_s, t0)
         except PlanFailure as f:
             return PlanResult.failure(f.code, f.detail, t0)
+
+    def _start_blocked(self, start) -> bool:
+        x, y, yaw = start
+        if not (math.isfinite(x) and math.isfinite(y)) or not self.map.contains(x, y):
+            return False  # reported as outside the map, not snapped
+        if yaw is not None:
+            return not self.state_valid(x, y, yaw)
+        return not any(self.state_valid(x, y, k * self._bin_width) for k in range(self.map.params.yaw_bins))
+
+    def _snap(self, start, radius: float) -> tuple[float, float, float] | None:
+        """The free pose nearest to start within radius (distance + 0.3 m per rad of turn,
+        the same yaw weight as the planner's metric), or None."""
+        m = self.map
+        x, y, yaw = start
+        r = int(math.ceil(radius / m.resolution)) + 1
+        j0, i0 = (int(v) for v in m.cell(x, y))
+        ny, nx = m.shape
+        jj, ii = np.mgrid[max(0, j0 - r):min(ny, j0 + r + 1), max(0, i0 - r):min(nx, i0 + r + 1)]
+        cx, cy = m.centre(jj, ii)
+        d = np.hypot(cx - x, cy - y)
+        best, best_cost = None, math.inf
+        for k in range(m.params.yaw_bins):
+            ok = m.free[k, jj, ii] & (d <= radius)
+            if not ok.any():
+                continue
+            a = k * self._bin_width
+            turn = 0.0 if yaw is None else min(abs(_wrap(a - yaw)), abs(_wrap(a + math.pi - yaw)))
+            cost = np.where(ok, d, np.inf) + self.yaw_weight * turn
+            n = int(np.argmin(cost))
+            if cost.flat[n] < best_cost:
+                best_cost = float(cost.flat[n])
+                c = a if yaw is None or abs(_wrap(a - yaw)) <= abs(_wrap(a + math.pi - yaw)) else _wrap(a + math.pi)
+                best = (float(cx.flat[n]), float(cy.flat[n]), float(_wrap(c)))
+        return best
 
     def _check_end(self, what: str, p: tuple[float, float, float | None], toward: tuple[float, float]):
         """Validate one end; return the yaws to use (given yaw, or all free yaw bins ordered

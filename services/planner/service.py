@@ -58,12 +58,13 @@ def answer(planner: Planner, request: PlanRequest) -> PlanReply:
         msg = str(exc.args[0])
         return PlanReply(ok=False, code="unknown_site", reason=msg, plan_s=time.perf_counter() - t0)
     try:
-        res = planner.plan(start, goal, request.budget_s)
+        res = planner.plan(start, goal, request.budget_s, start_tolerance=request.start_tolerance)
     except Exception as exc:  # a bug must not take the service down; say what happened
         log.exception("planner fault")
         return PlanReply(ok=False, code="internal", reason=f"internal: {type(exc).__name__}: {exc}",
                          plan_s=time.perf_counter() - t0)
     return PlanReply(ok=res.ok, code=res.code, reason=res.reason, length=res.length, plan_s=res.plan_s,
+                     start_offset=res.start_offset,
                      waypoints=[Waypoint(x=w.x, y=w.y, z=w.z, yaw=w.yaw) for w in res.waypoints])
 
 

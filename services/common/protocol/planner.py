@@ -52,6 +52,11 @@ class PlanRequest(Message):
     goal: Pose2 | str = Field(description="a pose, or the name of a site of the world")
     budget_s: float = Field(default=2.0, allow_inf_nan=False, le=30.0,
                             description="planning time budget, seconds (> 0, at most 30)")
+    start_tolerance: float = Field(
+        default=0.0, ge=0.0, le=0.5, allow_inf_nan=False,
+        description="m; if the footprint at start does not fit (a robot that drifted against the belt "
+                    "while docking), plan from the nearest free pose within this distance instead; the "
+                    "path still begins at start, and its first motion is not checked (see start_offset)")
 
 
 class Waypoint(BaseModel):
@@ -77,6 +82,8 @@ class PlanReply(Message):
     code: PlanCode = Field(default="", description="failure code, see PLAN_CODES; empty when ok")
     reason: str = Field(default="", description="'code: detail' when not ok; empty when ok")
     plan_s: float = Field(default=0.0, description="time the planner spent on this request, s")
+    start_offset: float = Field(default=0.0, description="m from start to the free pose the checked path "
+                                "begins at (non-zero only with start_tolerance); the first motion covers it")
 
 
 MESSAGES = [PlanRequest, PlanReply]
