@@ -22,9 +22,10 @@ class PlannerClient:
         self.key = keys.planner_plan(cell)
         self.margin = timeout_margin_s
 
-    def plan(self, start: Pose2 | str, goal: Pose2 | str, budget_s: float = 2.0) -> PlanReply:
+    def plan(self, start: Pose2 | str, goal: Pose2 | str, budget_s: float = 2.0,
+             start_tolerance: float = 0.0) -> PlanReply:
         """A path from start to goal (poses or site names); waits budget_s + margin."""
-        request = PlanRequest(start=start, goal=goal, budget_s=budget_s)
+        request = PlanRequest(start=start, goal=goal, budget_s=budget_s, start_tolerance=start_tolerance)
         return self.plan_raw(request.encode(), timeout=budget_s + self.margin)
 
     def plan_raw(self, payload: bytes | None, timeout: float) -> PlanReply:

@@ -44,6 +44,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="goal: X,Y[,YAW] or a site name (e.g. second_goal)")
     parser.add_argument("--budget", type=float, default=2.0, help="planning time budget, s; the planner stops "
                         "earlier once its path is within 5 %% of the map's lower bound (default: %(default)s)")
+    parser.add_argument("--start-tolerance", type=float, default=0.0,
+                        help="m: plan from the nearest free pose this close if the start does not fit "
+                             "(default: %(default)s = refuse)")
     parser.add_argument("--png", default=None, help="write a picture of the map with the path")
     parser.add_argument("--json", action="store_true", help="print the whole reply as JSON")
     parser.add_argument("--bus", action="store_true", help="ask the running planner service instead of "
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
 
     silence_leak_report()
     try:
-        request = PlanRequest(start=args.start, goal=args.goal, budget_s=args.budget)
+        request = PlanRequest(start=args.start, goal=args.goal, budget_s=args.budget,
+                              start_tolerance=args.start_tolerance)
     except Exception as exc:
         print(f"overseer plan: {exc}", file=sys.stderr)
         return 1
