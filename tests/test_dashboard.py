@@ -243,6 +243,27 @@ def test_view_log_and_stream_follow_the_supervisor(cell):
     wait(lambda: dash.view()["supervisor"]["state"]["state"] == 0, 5, what="state 0 on the dashboard")
 
 
+def test_halted_supervisor_is_shown_with_its_reason_and_refuses_the_buttons(cell):
+    dash, client = cell["dash"], cell["client"]
+    d = client.submit("conveyor", 2, "report")  # box dropped while the belt is idle: the plant forbids it
+    assert not d.accepted and d.code == "halted"
+    v = wait(lambda: (lambda v: v if v["supervisor"]["state"]["mode"] == "halted" else None)(dash.view()), 5,
+             what="halted on the dashboard")
+    assert "box dropped" in v["supervisor"]["state"]["reason"]
+    for action in ("deliver", "ack"):
+        assert v["actions"][action]["enabled"] is False
+    assert "halted" in v["actions"]["deliver"]["reason"] and "overseer supervisor reset" in v["actions"]["deliver"]["reason"]
+    r = dash.http.post("/api/deliver", json={})
+    assert r.status_code == 409 and "halted" in r.json()["error"]
+    halt = [e for e in dash.http.get("/api/log").json()["entries"] if e["kind"] == "halt"]
+    assert halt and halt[-1]["machine"] == "conveyor" and halt[-1]["mode"] == "halted"
+    assert client.reset("test: box put back").accepted
+    v = wait(lambda: (lambda v: v if v["supervisor"]["state"]["mode"] == "running" else None)(dash.view()), 5,
+             what="running again")
+    assert [e["kind"] for e in dash.http.get("/api/log").json()["entries"] if e["kind"] in ("halt", "reset")][-2:] == \
+        ["halt", "reset"]
+
+
 def test_deliver_and_ack_through_the_real_robot_services(cell):
     """With the robot tasks running: the button's request starts a delivery (event 1 by first_task);
     a reported fall puts first_task in Fail; the ack reaches it and it accepts."""
@@ -328,3 +349,21 @@ def test_dashboard_without_a_router_serves_the_page_and_connects_when_it_appears
         assert dash.close() in (0, -15)
         if router is not None:
             router.stop()
+
+
+def test_cli_refuses_a_bad_model_a_bad_port_and_a_busy_port():
+    import socket
+
+    def run(*argv):
+        return subprocess.run([sys.executable, "-m", "services.cli", "dashboard", "--connect", "tcp/127.0.0.1:1", *argv],
+                              cwd=REPO, capture_output=True, text=True, timeout=120)
+
+    r = run("--model", "nope", "--port", str(free_port()))
+    assert r.returncode == 1 and "cannot load model 'nope'" in r.stderr and "built-in:" in r.stderr
+    r = run("--port", "0")
+    assert r.returncode == 2 and "--port must be 1..65535" in r.stderr
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        r = run("--port", str(s.getsockname()[1]))
+    assert r.returncode == 1 and "could not serve on 127.0.0.1:" in r.stderr and "address already in use" in r.stderr

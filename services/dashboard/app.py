@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import threading
 import time
 from pathlib import Path
 
@@ -88,8 +89,11 @@ async def _body(request: Request, model: type[BaseModel]) -> BaseModel:
         raise BadRequest(422, "invalid request: " + "; ".join(parts)) from None
 
 
-def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | None = None) -> Starlette:
-    """The application over a started CellView (the caller owns its lifecycle)."""
+def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | None = None,
+              stopping: threading.Event | None = None) -> Starlette:
+    """The application over a started CellView (the caller owns its lifecycle).  Setting
+    `stopping` ends every open event stream (so a shutdown does not wait for the pages)."""
+    stopping = stopping or threading.Event()
 
     async def index(request: Request) -> Response:
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
@@ -135,7 +139,7 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
 
         async def updates():
             last_version, last_sent, sent_log = -1, 0.0, after
-            while True:
+            while not stopping.is_set():
                 if await request.is_disconnected():
                     return
                 for e in view.log_since(sent_log):

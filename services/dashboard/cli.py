@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import threading
 
 from services.common.session import BusOptions, add_bus_arguments
 
@@ -50,11 +51,32 @@ def run(args: argparse.Namespace) -> int:
     except (ModelError, FileNotFoundError, KeyError, RuntimeError) as exc:
         print(f"overseer dashboard: cannot load model {args.model or args.cell!r}: {exc}", file=sys.stderr)
         return 1
+    stopping = threading.Event()
+
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig, frame) -> None:
+            stopping.set()  # end the open event streams, or the shutdown waits for the pages
+            super().handle_exit(sig, frame)
+
     try:
-        server = uvicorn.Server(uvicorn.Config(build_app(view, graphs, floorplan), host=args.host, port=args.port,
-                                               log_level="warning", timeout_graceful_shutdown=1))
-        print(f"dashboard of cell {args.cell}: http://{args.host}:{args.port}/", file=sys.stderr, flush=True)
-        server.run()
-        return 0 if server.started else 1
+        server = Server(uvicorn.Config(build_app(view, graphs, floorplan, stopping), host=args.host, port=args.port,
+                                       log_level="warning", timeout_graceful_shutdown=3))
+
+        def announce() -> None:
+            while not (server.started or stopping.is_set()):
+                stopping.wait(0.05)
+            if server.started:
+                print(f"dashboard of cell {args.cell}: http://{args.host}:{args.port}/", file=sys.stderr, flush=True)
+
+        threading.Thread(target=announce, daemon=True).start()
+        try:
+            server.run()
+        except SystemExit:  # uvicorn exits when it cannot bind (it has logged why)
+            pass
+        if not server.started:
+            print(f"overseer dashboard: could not serve on {args.host}:{args.port}", file=sys.stderr)
+            return 1
+        return 0
     finally:
+        stopping.set()
         ctx.__exit__(None, None, None)
