@@ -93,6 +93,7 @@ def echo_server(endpoint: str, seconds: float) -> int:
 def machine_load(endpoint: str, cell: str, machine: str, seconds: float, window: int, start_at: float) -> int:
     """A station submitting start/finish requests with `window` in flight; prints a JSON result."""
     import msgpack
+    import zenoh
 
     from services.common import keys
     from services.common.session import BusOptions, open_session
@@ -101,13 +102,18 @@ def machine_load(endpoint: str, cell: str, machine: str, seconds: float, window:
     reasons: list[str] = []
     lat: list[float] = []
     with open_session(BusOptions(connect=[endpoint])) as s:
-        querier = s.declare_querier(keys.supervisor_event(cell, machine), timeout=10, express=True)
+        querier = s.declare_querier(keys.supervisor_event(cell, machine), timeout=10, express=True,
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
         time.sleep(max(0.0, start_at - time.time()))
         inflight: deque = deque()
 
         def collect():
             handler, sent = inflight.popleft()
-            reply = handler.recv()
+            try:
+                reply = handler.recv()
+            except zenoh.ZError:  # finished without a reply (timeout, or dropped on the way)
+                counts["errors"] += 1
+                return
             if reply.ok is None:
                 counts["errors"] += 1
                 return
@@ -227,6 +233,8 @@ def main(argv=None) -> int:
         e, cell, m, sec, w, start = args.machine
         return machine_load(e, cell, m, float(sec), int(w), float(start))
 
+    import zenoh
+
     from services.common.protocol.supervisor import EventSubmission
     from services.common.session import BusOptions, free_port, open_session, wait_for_port
     from services.supervisor.client import SupervisorClient
@@ -254,10 +262,12 @@ def main(argv=None) -> int:
         raw, grant = [], []
         with open_session(BusOptions(connect=[endpoint])) as s:
             sup.wait_ready(s)
-            echo_q = s.declare_querier(ECHO_KEY, timeout=5, express=True)
+            echo_q = s.declare_querier(ECHO_KEY, timeout=5, express=True,
+                                       congestion_control=zenoh.CongestionControl.BLOCK)
             client = SupervisorClient(s, "bench", timeout=5)
             seqs = {"first_task": 0, "conveyor": 0, "second_task": 0}
-            queriers = {m: s.declare_querier(f"overseer/bench/supervisor/event/{m}", timeout=5, express=True)
+            queriers = {m: s.declare_querier(f"overseer/bench/supervisor/event/{m}", timeout=5, express=True,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
                         for m in seqs}
             i = 0
 

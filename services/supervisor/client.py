@@ -47,7 +47,10 @@ class SupervisorClient:
     def _querier(self, key: str) -> zenoh.Querier:
         q = self._queriers.get(key)
         if q is None:
-            q = self.session.declare_querier(key, timeout=self.timeout, express=True)
+            # BLOCK: under congestion a submission (and its reply, which takes the query's
+            # QoS) waits for room instead of being dropped
+            q = self.session.declare_querier(key, timeout=self.timeout, express=True,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
             self._queriers[key] = q
         return q
 

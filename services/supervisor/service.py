@@ -146,7 +146,9 @@ class SupervisorService:
         self._publish_view()
         s = self.session
         self._pub_state = s.declare_publisher(self.key_state)
-        self._pub_log = s.declare_publisher(self.key_log)
+        # the log is the record: under congestion wait rather than drop an entry (the
+        # state is a latest value: a dropped one is superseded by the next)
+        self._pub_log = s.declare_publisher(self.key_log, congestion_control=zenoh.CongestionControl.BLOCK)
         self._decls += [self._pub_state, self._pub_log]
         self._events = s.declare_queryable(keys.supervisor_event(self.cell),
                                            zenoh.handlers.FifoChannel(self.channel_capacity))
