@@ -42,7 +42,7 @@ def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
             break
         rounds += 1
         # signature of a state: its class and the classes of its successors
-        sig = np.empty((n, tab.shape[1] + 1), dtype=np.int64)
+        sig = np.empty((n, tab.shape[1] + 1), dtype=np.int32 if n < 1 << 31 else np.int64)
         sig[:, 0] = cls
         sig[:, 1:] = np.where(tab >= 0, cls[np.maximum(tab, 0)], -1)
         order = np.lexsort(sig.T[::-1])
