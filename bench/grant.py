@@ -201,9 +201,10 @@ def draw_cdf(path: str, raw: list[float], grant: list[float], note: str) -> None
                 f"p99 {pct(xs, 99):.2f} ms")
     ax.axvline(2.0, color="grey", linestyle=":", label="p99 target 2 ms")
     ax.set_xscale("log")
-    from matplotlib.ticker import FormatStrFormatter
+    from matplotlib.ticker import FixedLocator, FormatStrFormatter, NullFormatter
+    ax.xaxis.set_major_locator(FixedLocator([0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500]))
     ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
-    ax.xaxis.set_minor_formatter(FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("latency (ms)")
     ax.set_ylabel("fraction of requests")
     ax.set_title(f"overseer supervisor grant latency; {note}", fontsize=9)
