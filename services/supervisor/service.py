@@ -14,6 +14,8 @@ Threads and why:
   serialized with the decision batches.
 - If a commit fails the service stops without replying: the machines see no grant
   (fail-safe) and a restart recovers the committed state.
+- Optionally (`overlap_commits`) batches are committed by a writer thread while the
+  decision thread decides the next one; off by default (see docs/supervisor.md).
 """
 
 from __future__ import annotations
@@ -289,7 +291,8 @@ class SupervisorService:
                     break
                 entries.append(e)
             complete = len(entries) == len(recs)
-            page = LogPage(entries=entries, last=self._committed[0], complete=complete)
+            last = max(self._committed[0], entries[-1].supervisor_seq if entries else 0)
+            page = LogPage(entries=entries, last=last, complete=complete)
             query.reply(self.key_log, page.encode())
         except Exception as exc:
             log.exception("log query failed")
