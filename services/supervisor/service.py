@@ -147,10 +147,11 @@ class SupervisorService:
         self._last_snap_seq = self.journal.last_snapshot_seq
         self._publish_view()
         s = self.session
-        self._pub_state = s.declare_publisher(self.key_state)
-        # the log is the record: under congestion wait rather than drop an entry (the
-        # state is a latest value: a dropped one is superseded by the next)
-        self._pub_log = s.declare_publisher(self.key_log, congestion_control=zenoh.CongestionControl.BLOCK)
+        # under congestion wait rather than drop: the log is the record, and a machine
+        # waiting for the state that enables its event may get no other publication
+        block = zenoh.CongestionControl.BLOCK
+        self._pub_state = s.declare_publisher(self.key_state, congestion_control=block)
+        self._pub_log = s.declare_publisher(self.key_log, congestion_control=block)
         self._decls += [self._pub_state, self._pub_log]
         self._events = s.declare_queryable(keys.supervisor_event(self.cell),
                                            zenoh.handlers.FifoChannel(self.channel_capacity))
