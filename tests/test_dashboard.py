@@ -299,6 +299,20 @@ def test_deliver_and_ack_through_the_real_robot_services(cell):
     assert [e["name"] for e in log if e["kind"] == "action"][-2:] == ["deliver accepted", "ack accepted"]
 
 
+def test_a_dashboard_started_later_reads_the_journal_it_missed(cell):
+    journal = cell["client"].log()
+    assert len(journal) >= 7  # events, a halt and a reset
+    late = Dashboard(cell["endpoint"], cell["logdir"], name="late-dashboard")
+    try:
+        want = [(e.supervisor_seq, e.kind, e.machine, e.event) for e in journal]
+        got = wait(lambda: (lambda es: es if len(es) >= len(want) else None)(
+            [e for e in late.http.get("/api/log").json()["entries"] if e["kind"] in ("event", "halt", "reset")]),
+            20, what="the late dashboard's log")
+        assert [(e["supervisor_seq"], e["kind"], e["machine"], e["event"]) for e in got] == want
+    finally:
+        late.close()
+
+
 def test_supervisor_down_shows_unreachable_and_refuses_actions(cell):
     dash = cell["dash"]
     cell["procs"]["supervisor"].stop()

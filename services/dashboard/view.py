@@ -77,6 +77,8 @@ class CellView:
         self.sup_reachable = False
         self.sup_error = "not asked yet"
         self._state_fails = 0
+        self._backfill_due: float | None = None
+        self._backfill_upto = 0
         # machines, services, world
         self.status: dict[str, dict] = {}
         self.status_heard: dict[str, float] = {}
@@ -132,6 +134,13 @@ class CellView:
             if now >= next_state:
                 next_state = now + self.state_every
                 self._poll_state()
+            with self._lock:
+                due, upto = self._backfill_due, self._backfill_upto
+                if due is not None and now >= due:
+                    self._backfill_due = None
+            if due is not None and now >= due and upto > self._journal_seen:
+                self._backfill(upto)
+                self._changed()
             self._maybe_plan()
             self._stop.wait(0.1)
         snapshots.join(timeout=12)
@@ -200,17 +209,32 @@ class CellView:
             return
         self._take_state(st)
 
-    def _take_state(self, st: SupervisorState) -> None:
+    def _take_state(self, st: SupervisorState, answer: bool = False) -> None:
+        """A state publication, or (`answer`) the reply to our query, which is authoritative."""
+        restarted = False
         with self._lock:
-            if self.sup is not None and st.seq < self.sup.seq and st.model == self.sup.model:
+            if not answer and self.sup is not None and st.seq < self.sup.seq and st.model == self.sup.model:
                 return  # an older publication overtaken by a query reply
             first = self.sup is None
             self._state_fails = 0
             self.sup, self.sup_heard = st, time.time()
             self.sup_reachable, self.sup_error = True, ""
+            if answer and st.seq < self._journal_seen:  # a supervisor with another (new) journal
+                restarted, self._journal_seen = True, st.seq
+        if restarted:
+            self.note("info", "supervisor", "journal restarted",
+                      f"the supervisor's journal is at entry {st.seq}, behind what this page showed")
         if first or st.seq > self._journal_seen:
-            self._backfill(st.seq)
+            # usually the log publication is on its way: give it a moment before asking
+            self._request_backfill(st.seq, 0.0 if first else 0.5)
         self._changed()
+
+    def _request_backfill(self, upto: int, delay: float) -> None:
+        """Ask the bus thread (never a Zenoh callback) to read the journal up to `upto`."""
+        with self._lock:
+            self._backfill_upto = max(self._backfill_upto, upto)
+            due = time.monotonic() + delay
+            self._backfill_due = due if self._backfill_due is None else min(self._backfill_due, due)
 
     def _on_log(self, sample) -> None:
         try:
@@ -219,7 +243,8 @@ class CellView:
             log.warning("undecodable log entry: %s", exc)
             return
         if e.supervisor_seq > self._journal_seen + 1:
-            self._backfill(e.supervisor_seq - 1)
+            self._request_backfill(e.supervisor_seq, 0.0)  # a gap: read it all, in order, this entry too
+            return
         self._add_journal(e)
         self._changed()
 
@@ -251,16 +276,23 @@ class CellView:
         s = self._session
         if s is None:
             return
-        since = max(self._journal_seen, upto - 200) if self._journal_seen == 0 else self._journal_seen
+        # at most the last LOG_KEEP entries: older ones would fall out of the page's log anyway
+        since = max(self._journal_seen, upto - LOG_KEEP)
         try:
-            replies = s.get(f"{keys.supervisor_log(self.cell)}?since={since};limit=200", timeout=self.timeout)
-            for r in replies:
-                if r.ok is not None:
-                    page = LogPage.decode(r.ok.payload)
-                    for e in page.entries:
-                        if e.supervisor_seq <= upto:
-                            self._add_journal(e)
-                    break
+            while since < upto:
+                page = None
+                for r in s.get(f"{keys.supervisor_log(self.cell)}?since={since};limit=200", timeout=self.timeout):
+                    if r.ok is not None:
+                        page = LogPage.decode(r.ok.payload)
+                        break
+                if page is None or not page.entries:
+                    return
+                for e in page.entries:
+                    if e.supervisor_seq <= upto:
+                        self._add_journal(e)
+                since = page.entries[-1].supervisor_seq
+                if page.complete:
+                    return
         except Exception as exc:
             log.warning("log backfill failed: %s", exc)
 
@@ -347,7 +379,7 @@ class CellView:
         for r in replies:
             if r.ok is not None:
                 try:
-                    self._take_state(SupervisorState.decode(r.ok.payload))
+                    self._take_state(SupervisorState.decode(r.ok.payload), answer=True)
                     return
                 except WireError as exc:
                     err = f"unreadable state: {exc}"
