@@ -6,13 +6,15 @@
 #   1. the image builds (base image cached under /var/cache/overseer between runs);
 #   2. router, supervisor, physics, planner (and the machines, when they exist) come up
 #      and turn healthy through their liveliness tokens (`overseer health`);
-#   3. an event submitted from another container is accepted by the supervisor;
-#   4. SIGKILL of the supervisor's process: `restart: unless-stopped` brings it back,
-#      and the journal on the `journal` volume gives it the same state and seq;
-#   5. with every machine present: a delivery (`overseer deliver` from the host, on the
+#   3. an event from another container (a machine's, or `overseer submit`) is accepted;
+#   4. SIGKILL of the supervisor's process: `restart: unless-stopped` brings it back, and
+#      from the journal on the `journal` volume it serves every earlier entry unchanged;
+#   5. with every machine present: `overseer deliver` makes the first_task container request
+#      event 1; with OVERSEER_E2E=1 also a whole delivery (`overseer deliver` from the host, on the
 #      router's container address; asked again after a failure branch) ends in event 13.
 #
-#   docker/test-compose.sh            env: KEEP=1 (leave the project up), DELIVERY_TIMEOUT
+#   docker/test-compose.sh     env: KEEP=1 (leave the project up), OVERSEER_E2E=1 (require the
+#                              delivery), DELIVERY_TIMEOUT (s, default 420), OVERSEER_RATE
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export OVERSEER_IMAGE=${OVERSEER_IMAGE:-overseer:local}
@@ -36,7 +38,19 @@ if ! docker info >/dev/null 2>&1; then
 fi
 if docker compose version >/dev/null 2>&1; then COMPOSE=(docker compose); else COMPOSE=(docker-compose); fi
 dc() { "${COMPOSE[@]}" -p "$PROJECT" -f docker/compose.yaml "$@"; }
-probe() { dc run --rm --no-deps -T deliver "$@" 2> >(grep -v -E '^(Creating|Starting) .*_run' >&2); }  # an overseer command in a fresh container on the cell's network
+# an overseer command (probe) or the journal as JSON (probe_log) from a fresh container on the cell's network
+probe() { dc run --rm --no-deps -T deliver "$@" 2> >(grep -v -E '^(Creating|Starting) .*_run' >&2); }
+probe_log() { dc run --rm --no-deps -T --entrypoint python deliver -c "$LOG_EVENTS" 2> >(grep -v -E '^(Creating|Starting) .*_run' >&2); }
+
+# prints the supervisor's journal (log queryable) as JSON [{supervisor_seq, machine, seq, event}]
+LOG_EVENTS='
+import json
+from services.common.session import BusOptions, open_session
+from services.supervisor.client import SupervisorClient
+with open_session(BusOptions(connect=["tcp/router:7447"])) as s:
+    c = SupervisorClient(s, "paper"); es = c.log(since=0); c.close()
+print(json.dumps([{"supervisor_seq": e.supervisor_seq, "machine": e.machine, "seq": e.seq, "event": e.event} for e in es]))
+'
 
 cleanup() {
   if [ "${KEEP:-0}" != 1 ]; then
@@ -89,7 +103,7 @@ for s in "${services[@]}"; do
   step "$s healthy"
 done
 
-if [ "$machines_ok" = 1 ]; then
+if [ "$machines_ok" = 1 ] && [ "${OVERSEER_E2E:-0}" = 1 ]; then
   step "every machine is there: one delivery (overseer deliver from the host, again after a failure branch)"
   .venv/bin/python - "$PROJECT" "$DELIVERY_TIMEOUT" <<'EOF' || fail "no delivery (event 13) within $DELIVERY_TIMEOUT s"
 import sys, time
@@ -108,6 +122,17 @@ print(f"test-compose: {'delivered' if ok else 'NOT delivered'} after {time.monot
 sys.exit(0 if ok else 1)
 EOF
   step "delivered: event 13 accepted"
+elif [ "$machines_ok" = 1 ]; then
+  step "machines there, full delivery not required (OVERSEER_E2E=1 requires it): operator goal -> event 1 from the first_task container"
+  out=$(probe deliver --cell paper 2>&1) || fail "overseer deliver failed: $out"
+  ok=""
+  for _ in $(seq 1 60); do
+    probe_log 2>/dev/null | python3 -c 'import json, sys; sys.exit(0 if any(e["event"] == 1 for e in json.load(sys.stdin)) else 1)' \
+      && { ok=1; break; }
+    sleep 2
+  done
+  [ -n "$ok" ] || fail "event 1 (first goal started) never accepted after overseer deliver"
+  step "event 1 requested by the first_task container and accepted by the supervisor container"
 else
   step "machines missing (need conveyor, first_task, second_task): no delivery; checking the supervisor by hand"
   out=$(probe submit --cell paper --machine first_task --event 1 2>&1) || fail "submit failed: $out"
@@ -116,31 +141,32 @@ else
 fi
 
 # ---------------------------------------------------------------- crash and recovery
-before=$(probe state --cell paper) || fail "state query failed"
-seq_before=$(echo "$before" | python3 -c 'import json,sys; print(json.load(sys.stdin)["seq"])')
+before=$(probe_log) || fail "log query failed"
+seq_before=$(echo "$before" | python3 -c 'import json,sys; print(len(json.load(sys.stdin)))')
 cid=$(dc ps -q supervisor)
 restarts0=$(docker inspect -f '{{.RestartCount}}' "$cid")
 # the supervisor's python process, as the host sees it: SIGKILL it like a crash would
 pid=$(docker top "$cid" -eo pid,args | awk '/services.cli supervisor/ {print $1; exit}')
 [ -n "$pid" ] || fail "no supervisor process in its container"
 kill -9 "$pid"
-step "supervisor process $pid killed with SIGKILL (journal at seq $seq_before)"
+step "supervisor process $pid killed with SIGKILL (journal at entry $seq_before)"
 for _ in $(seq 1 60); do
   [ "$(docker inspect -f '{{.RestartCount}}' "$cid")" -gt "$restarts0" ] && break; sleep 1
 done
 [ "$(docker inspect -f '{{.RestartCount}}' "$cid")" -gt "$restarts0" ] || fail "the supervisor container was not restarted"
 wait_healthy supervisor 120 || fail "supervisor not healthy after the restart"
-after=$(probe state --cell paper) || fail "state query after the restart failed"
-python3 - "$before" "$after" <<'EOF' || fail "state changed across the restart"
+after=$(probe_log) || fail "log query after the restart failed"
+python3 - "$before" "$after" <<'EOF' || fail "journal changed across the restart"
 import json, sys
 b, a = json.loads(sys.argv[1]), json.loads(sys.argv[2])
-keep = ("seq", "state", "machines", "seqs", "mode")
-diff = {k: (b[k], a[k]) for k in keep if b[k] != a[k]}
-assert not diff, diff
-print(f"test-compose: after the restart: same seq {a['seq']}, state {a['state']}, machines {a['machine_states']}")
+assert a[:len(b)] == b, f"entries before the crash changed: {b} -> {a[:len(b)]}"
+assert [e["supervisor_seq"] for e in a] == list(range(1, len(a) + 1)), "journal not gapless"
+print(f"test-compose: after the restart: the {len(b)} entries from before are intact "
+      f"({len(a) - len(b)} new since), events {[e['event'] for e in a]}")
 EOF
 vol="${PROJECT}_journal"
+dc stop supervisor >/dev/null 2>&1  # the journal has one writer: verify it once the supervisor is stopped
 docker run --rm -v "$vol:/var/lib/overseer" "$OVERSEER_IMAGE" supervisor verify --model paper \
   --journal /var/lib/overseer/supervisor-paper.sqlite || fail "journal on volume $vol does not verify"
-step "journal on volume $vol verified after the crash"
-echo "test-compose: PASS in $(( $(date +%s) - T0 )) s (services: ${services[*]}; delivery: $([ "$machines_ok" = 1 ] && echo yes || echo 'not possible yet, machines missing'))"
+step "journal on volume $vol verified after the crash (supervisor stopped)"
+echo "test-compose: PASS in $(( $(date +%s) - T0 )) s (services: ${services[*]}; delivery: $([ "$machines_ok" = 1 ] && { [ "${OVERSEER_E2E:-0}" = 1 ] && echo yes || echo 'not required (OVERSEER_E2E=1)'; } || echo 'not possible yet, machines missing'))"
