@@ -62,7 +62,42 @@ class CompiledModel:
         for (s, e), _ in sorted(self.sup_next.items()):
             allowed.setdefault(s, {}).setdefault(self.events[e].machine, []).append(e)
         self._allowed = allowed
+        self._check_local_states(cell)
         self.digest = self._digest()
+
+    def _check_local_states(self, cell) -> None:
+        """Stepping each machine's automaton alongside S must give, in every state of S, the
+        machine states `des` says that state stands for (SUPCON's plant-state map)."""
+        plant_of = getattr(cell, "supervisor_plant_states", None)
+        tuples = getattr(cell, "plant_states", None)
+        if plant_of is None or tuples is None:
+            return
+        expected = {s: dict(zip(self.machine_ids, tuples()[p])) for s, p in enumerate(plant_of())}
+        out: dict[int, list[tuple[int, int]]] = {}
+        for (src, e), dst in self.sup_next.items():
+            out.setdefault(src, []).append((e, dst))
+        seen = {self.sup_initial: dict(self.local_initial)}
+        todo = [self.sup_initial]
+        while todo:
+            s = todo.pop()
+            for e, dst in out.get(s, ()):
+                m = self.events[e].machine
+                local = dict(seen[s])
+                nxt = self.local_next[m].get((local[m], e))
+                if nxt is None:
+                    raise ValueError(f"model {self.cell_name!r}: the supervisor allows event {e} in state {s} "
+                                     f"but {m} cannot do it in its state {local[m]}")
+                local[m] = nxt
+                if dst not in seen:
+                    seen[dst] = local
+                    todo.append(dst)
+                elif seen[dst] != local:
+                    raise ValueError(f"model {self.cell_name!r}: supervisor state {dst} is reached with "
+                                     f"different machine states ({seen[dst]} and {local})")
+        for s, local in seen.items():
+            if expected.get(s) != local:
+                raise ValueError(f"model {self.cell_name!r}: supervisor state {s} stands for machine states "
+                                 f"{expected.get(s)} but stepping the machines gives {local}")
 
     def _digest(self) -> str:
         blob = json.dumps({
