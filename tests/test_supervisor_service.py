@@ -120,6 +120,21 @@ def test_supervisor_from_des_is_the_papers(model):
     assert table == PAPER
 
 
+def test_machine_states_are_checked_against_des_at_load():
+    cell = load_cell("paper")
+
+    class Skewed:  # the same cell, but des's map from supervisor to plant states is off by one
+        def __getattr__(self, name):
+            return getattr(cell, name)
+
+        def supervisor_plant_states(self):
+            p = cell.supervisor_plant_states()
+            return p[1:] + p[:1]
+
+    with pytest.raises(ValueError, match="stands for machine states"):
+        CompiledModel(Skewed())
+
+
 def test_nominal_delivery_over_the_bus(cell):
     for e, expected_state in zip(NOMINAL, NOMINAL_STATES):
         d = cell.submit(e)
