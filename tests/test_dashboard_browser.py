@@ -127,6 +127,19 @@ def test_the_page_follows_a_delivery_started_from_its_button(router, tmp_path):
                     page.screenshot(path=str(ARTIFACTS / "dashboard-delivery.png"), full_page=True)
                     seen = page.evaluate("window.__seen")
                     journal = [e for e in client.log(since=seq0)]
+                    # the world: a real picture from the physics service, the robot on the floor plan
+                    assert page.evaluate("document.getElementById('snapshot').naturalWidth") == 720
+                    assert page.locator("#robot:not(.hidden)").count() == 1
+                    assert page.evaluate("document.querySelector('#plan-line').getAttribute('points').split(' ').length") > 3
+                    assert page.locator("[data-service=first_task].up").count() == 1
+                    # the supervisor goes down: the page says so and greys the graph; buttons stay disabled
+                    procs[0].proc.terminate()
+                    page.wait_for_selector("[data-testid=banner]:not(.hidden)", timeout=15000)
+                    assert "Supervisor unreachable" in page.inner_text("[data-testid=banner]")
+                    page.wait_for_selector("#sup-graph.stale", timeout=5000)
+                    assert page.locator("[data-testid=deliver]").is_disabled()
+                    assert "supervisor is unreachable" in page.inner_text("[data-testid=why-deliver]")
+                    page.screenshot(path=str(ARTIFACTS / "dashboard-supervisor-down.png"), full_page=True)
                     assert not errors, errors
                 finally:
                     browser.close()

@@ -118,6 +118,7 @@ function renderSupervisor(v) {
   const card = $("sup-card");
   if (!st || !v.supervisor.reachable) {
     mark("sup", g, null, new Set());
+    document.querySelectorAll("#event-key .ek").forEach((n) => n.classList.remove("enabled", "possible"));
     cap.textContent = st ? `last known state ${st.state} (${g.states[st.state]}) — supervisor unreachable` : "supervisor unreachable";
     card.dataset.state = "";
     return;
