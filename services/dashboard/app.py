@@ -159,7 +159,7 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
     async def api_snapshot(request: Request) -> Response:
         snap = view.snapshot
         if snap is None:
-            return error(503, view.snapshot_error or "no snapshot yet")
+            return error(503, view.snapshot_problem() or "no snapshot yet")
         return Response(snap.png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
     async def api_floorplan(request: Request) -> Response:

@@ -478,6 +478,15 @@ class CellView:
             self.plan = out
         self._changed()
 
+    def snapshot_problem(self) -> str:
+        """Why there is no (fresh) snapshot, from what is known now ('' if there is one)."""
+        with self._lock:
+            if self.bus != "ok":
+                return "the bus is unreachable"
+            if "physics" not in self.alive:
+                return "the physics service is not running"
+            return self.snapshot_error or ("" if self.snapshot else "no snapshot yet")
+
     # ------------------------------------------------------------------ log
     def _append(self, entry: dict) -> None:
         with self._lock:
@@ -540,7 +549,7 @@ class CellView:
                 "body": self.body if self.body and now - self.body_heard < 3 else None,
                 "snapshot": ({"wall": self.snapshot.wall, "sim_t": self.snapshot.sim_t,
                               "age": round(now - self.snapshot.wall, 1)} if self.snapshot else None),
-                "snapshot_error": self.snapshot_error,
+                "snapshot_error": self.snapshot_problem(),
                 "plan": self.plan,
                 "log_last": self._next_id - 1,
                 "viewers": self.viewers,
