@@ -22,7 +22,7 @@ from services.common import keys
 from services.common.protocol.machine import MachineStatus
 from services.common.protocol.physics import (BodyCommand, BodyState, ConveyorCommand, ConveyorState, FaultRequest,
                                               ResetRobotRequest, SpawnBoxRequest)
-from services.supervisor.client import SupervisorClient
+from services.supervisor.client import SupervisorClient, SupervisorUnreachable
 
 REPO = Path(__file__).resolve().parents[1]
 RATE = os.environ.get("OVERSEER_TEST_PHYSICS_RATE", "5")  # N x real time (max may starve the machines)
@@ -103,6 +103,7 @@ class Cell:
         raise TimeoutError(f"{p.name} not alive after {timeout} s:\n{p.output()}")
 
     def supervisor(self, journal: Path) -> Proc:
+        self.journal = journal
         return self.start("supervisor", ["supervisor", "--model", "paper", "--cell", self.cell,
                                          "--journal", str(journal)])
 
@@ -129,7 +130,13 @@ class Cell:
         self.since = self.client.state().seq
 
     def entries(self):
-        return [e for e in self.client.log(since=self.since) if e.kind == "event"]
+        for attempt in range(5):  # a supervisor that was just restarted may miss one query
+            try:
+                return [e for e in self.client.log(since=self.since) if e.kind == "event"]
+            except SupervisorUnreachable:
+                if attempt == 4:
+                    raise
+                time.sleep(0.5)
 
     def events(self) -> list[int]:
         return [e.event for e in self.entries()]
@@ -239,6 +246,7 @@ def lie_at_dock_with_box_on_the_belt(c: Cell) -> None:
 SITES = {"robot_start": (-3.0, -1.5), "first_goal": (0.64, -3.6), "dock": (0.64, -4.5), "second_goal": (-2.0, 3.5)}
 
 
+@pytest.mark.slow
 def test_the_first_task_walks_to_the_conveyor_and_docks(scene, module_router):
     c = scene
     place_robot(c, "robot_start")
@@ -283,6 +291,7 @@ def test_the_conveyor_waits_for_docking_then_hands_the_box_over(scene):
     assert c.wait(lambda: c.status["conveyor"].state_name == "Idle", 5)
 
 
+@pytest.mark.slow
 def test_the_second_task_stands_up_and_climbs_to_the_second_floor(scene):
     c = scene
     lie_at_dock_with_box_on_the_belt(c)
@@ -308,8 +317,8 @@ def test_the_second_task_stands_up_and_climbs_to_the_second_floor(scene):
     c.submit_as("first_task", [1, 3, 5])
     c.submit_as("conveyor", [19, 7])
     c.robot("second")
-    assert c.wait_events([1, 3, 5, 19, 7, 21, 9, 11, 13], 120), (c.events(), c.body, c.status.get("second_task"),
-                                                                 c.logs())
+    ok = c.wait_events([1, 3, 5, 19, 7, 21, 9, 11, 13], 120)
+    assert ok, f"events {c.events()}\nbody {c.body!r}\nstatus {c.status.get('second_task')!r}\n{c.logs()}"
     b = c.body
     print(f"second goal: ({b.x:.3f}, {b.y:.3f}, {b.z:.3f}) floor {b.floor}, box on tray {b.box_on_tray}, "
           f"sim t = {b.t:.1f} s")
@@ -356,3 +365,25 @@ def test_a_fall_is_reported_and_the_robot_recovers(scene):
     assert fell.data["why"] == "fell"
     assert c.wait(lambda: c.status["first_task"].state_name == "Idle", 5)
     assert not c.body.fallen and c.body.height > 0.3
+
+
+def test_without_the_supervisor_the_walking_robot_stops_and_takes_no_event(scene):
+    c = scene
+    place_robot(c, "robot_start")
+    c.robot("first")
+    from services.common.protocol.machine import MachineCommand
+    from services.robot.operator import command
+    assert command(c.session, c.cell, "first_task", MachineCommand(action="deliver"), 5).accepted
+    assert c.wait(lambda: c.events() == [1] and c.body.vx > 0.2, 60), c.logs()
+    c.procs.pop("supervisor").kill()  # kill -9
+    try:
+        assert c.wait(lambda: c.status["first_task"].link == "unreachable", 10)
+        assert c.wait(lambda: abs(c.body.vx) < 0.03 and abs(c.body.wz) < 0.05, 10)
+        x0, y0, t0 = c.body.x, c.body.y, c.body.t
+        time.sleep(2.0)  # several seconds of simulation: it stays where it stopped (held, not just a lease)
+        b = c.body
+        assert b.t - t0 > 3.0 and math.hypot(b.x - x0, b.y - y0) < 0.05, (b, x0, y0)
+        assert c.status["first_task"].state_name == "Walking"
+    finally:
+        c.supervisor(c.journal)  # restarted on the same journal
+    assert c.wait_events([1, 3], 90), c.logs()  # it walks on to the first goal once granted again

@@ -85,6 +85,7 @@ def test_the_body_drives_a_standin_robot_and_reads_its_odometry(router, tmp_path
     assert "0 dropped" in out, out
 
 
+@pytest.mark.slow
 def test_the_first_task_completes_with_a_standin_ros2_robot(router, tmp_path):
     """Supervisor, planner and the first task (--body ros2) against the stand-in: Idle -1-> Walking
     -3-> Docking -5-> Idle, the robot driven only by CDR Twists on rmw_zenoh keys."""
@@ -126,6 +127,7 @@ def test_the_first_task_completes_with_a_standin_ros2_robot(router, tmp_path):
     assert int(text.split(" Twists taken")[0].rsplit(" ", 1)[-1]) > 50
 
 
+@pytest.mark.slow
 def test_a_real_robot_in_fail_waits_for_the_operators_ack(router, tmp_path):
     """A ROS 2 body cannot be stood up by software: after a failure (here: a goal inside a wall,
     no path) the first task waits in Fail until `overseer ack`, then requests 17."""

@@ -235,6 +235,8 @@ class MachineRuntime:
         self._next_retry = 0.0
         self._sim_t: float | None = None
         self._last_status: tuple | None = None
+        self._last_activity = ""
+        self.activity_every = 0.25  # s: a status for a new activity text at most this often
         self._last_status_at = 0.0
         self._logged_bad: set[int] = set()
         self._started = False
@@ -686,11 +688,13 @@ class MachineRuntime:
 
     def _publish_status(self, force: bool = False) -> None:
         mono = time.monotonic()
-        sig = (self.state, self.link, self.wanted, self.waiting, tuple(e for e, _ in self.reports),
-               self.activity, self.seq)
-        if not force and sig == self._last_status and mono - self._last_status_at < self.status_every:
+        sig = (self.state, self.link, self.wanted, self.waiting, tuple(e for e, _ in self.reports), self.seq)
+        since = mono - self._last_status_at
+        changed = sig != self._last_status
+        talk = self.activity != self._last_activity and since >= self.activity_every  # progress text: throttled
+        if not (force or changed or talk or since >= self.status_every):
             return
-        self._last_status, self._last_status_at = sig, mono
+        self._last_status, self._last_status_at, self._last_activity = sig, mono, self.activity
         try:
             self._status_pub.put(self.status().encode())
         except Exception as exc:

@@ -65,10 +65,11 @@ class PlannerClient:
         self.session, self.key = session, keys.planner_plan(cell)
 
     def plan_async(self, start: tuple[float, float, float | None], goal: tuple[float, float, float | None],
-                   budget: float) -> "PlanJob":
+                   budget: float, start_tolerance: float = 0.0) -> "PlanJob":
         job = PlanJob()
         req = PlanRequest(start=Pose2(x=start[0], y=start[1], yaw=start[2]),
-                          goal=Pose2(x=goal[0], y=goal[1], yaw=goal[2]), budget_s=budget)
+                          goal=Pose2(x=goal[0], y=goal[1], yaw=goal[2]), budget_s=budget,
+                          start_tolerance=start_tolerance)
 
         def work():
             try:
@@ -180,6 +181,7 @@ class Walk(RobotBehaviour):
         self.tracker: PurePursuit | None = None
         self.job: PlanJob | None = None
         self.attempts = 0
+        self.start_tolerance = 0.0
         self.retry_at = 0.0
         self.arrived = False
         self.best = (math.inf, ctx.now())
@@ -199,11 +201,18 @@ class Walk(RobotBehaviour):
         elif self.box_lost.update(self.carry_box and r.box_on_tray is False, ctx.now()):
             ctx.report(self.fail, why="box lost from the tray", **_pose(r))
 
+    def hold(self, ctx: Context) -> None:
+        self.body.stop()
+        self.held = True
+
     def tick(self, ctx: Context):
         r = self.reading(ctx)
         if r is None or r.fallen:
             return None
         now = ctx.now()
+        if getattr(self, "held", False):  # time spent held is not time without progress
+            self.held = False
+            self.best = (self.best[0], now)
         if self.rising:  # get up first if the body is lowered (a restart after docking)
             if r.height is None or r.height > STANDING:
                 self.rising = False
@@ -241,7 +250,8 @@ class Walk(RobotBehaviour):
         if self.job is None:
             if now >= self.retry_at:
                 ctx.say("asking the planner for a path")
-                self.job = self.kit.planner.plan_async((r.x, r.y, r.yaw), self.goal, cfg.plan_budget)
+                self.job = self.kit.planner.plan_async((r.x, r.y, r.yaw), self.goal, cfg.plan_budget,
+                                                       self.start_tolerance)
             return None
         if not self.job.done.is_set():
             return None
@@ -255,6 +265,8 @@ class Walk(RobotBehaviour):
             return None
         self.attempts += 1
         reason = reply.reason if reply is not None else "no reply"
+        if reply is not None and reply.code == "start_in_obstacle":
+            self.start_tolerance = 0.3  # e.g. a docked robot that drifted against the belt: start nearby
         log.warning("planning failed (%d/%d): %s", self.attempts, cfg.plan_attempts, reason)
         if self.attempts >= cfg.plan_attempts:
             ctx.report(self.fail, why=f"no path: {reason}", **_pose(r))
@@ -444,6 +456,9 @@ class Dock(RobotBehaviour):
         if r is None or r.fallen:
             return None
         now = ctx.now()
+        if getattr(self, "held_at", None) is not None:  # time spent held does not count
+            self.t0 += now - self.held_at
+            self.held_at = None
         if self.phase == "approach":
             cmd = self.servo.command(r.x, r.y, r.yaw)
             ex, ey, eyaw = self.servo.error(r.x, r.y, r.yaw)
@@ -484,6 +499,7 @@ class Dock(RobotBehaviour):
 
     def hold(self, ctx: Context) -> None:
         self.body.stop()  # keeps a lowered body lowered
+        self.held_at = ctx.now()
 
     def detail(self) -> dict[str, Any]:
         d = super().detail()
@@ -517,10 +533,14 @@ class SecondIdle(RobotBehaviour):
     def tick(self, ctx: Context):
         r = self.body.reading
         if r is None:
+            ctx.say("waiting for the body's state")
             return None
         if r.box_on_tray is None:
             return 21 if 21 in ctx.enabled() else None
-        if self.loaded.update(bool(r.box_on_tray) and not r.fallen, ctx.now()):
+        ok = bool(r.box_on_tray) and not r.fallen
+        ctx.say("box on the tray" if ok else f"waiting for the box on the tray (box on tray: {r.box_on_tray}, "
+                                              f"fallen: {r.fallen})")
+        if self.loaded.update(ok, ctx.now()):
             return 21, {"why": "box on the tray"}
         return None
 
