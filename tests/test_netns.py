@@ -222,7 +222,7 @@ deadline = time.monotonic() + timeout
 with open(out, "a") as f, open_session(BusOptions(connect=[endpoint])) as s:
     def on_log(sample):
         e = LogEntry.decode(sample.payload.to_bytes())
-        f.write(json.dumps({"kind": "published", "seen": time.time(), **e.model_dump(mode="json")}) + "\n"); f.flush()
+        f.write(json.dumps({**e.model_dump(mode="json"), "obs": "published", "seen": time.time()}) + "\n"); f.flush()
     sub = s.declare_subscriber("overseer/paper/supervisor/log", on_log)
     c = SupervisorClient(s, "paper", timeout=2.0)
     done = False
@@ -238,7 +238,7 @@ with open(out, "a") as f, open_session(BusOptions(connect=[endpoint])) as s:
             entries = c.log(since=0); break
         except SupervisorUnreachable:
             time.sleep(0.5)
-    f.write(json.dumps({"kind": "journal", "delivered": done, "entries": [e.model_dump(mode="json") for e in entries]}) + "\n")
+    f.write(json.dumps({"obs": "journal", "delivered": done, "entries": [e.model_dump(mode="json") for e in entries]}) + "\n")
     sub.undeclare(); c.close()
 sys.exit(0 if done else 1)
 """
@@ -281,7 +281,7 @@ def test_delivery_across_namespaces_survives_a_supervisor_partition(tmp_path):
             time.sleep(1)
         # partition the supervisor once the first goal is reached (the robot docks meanwhile)
         deadline = time.monotonic() + 300
-        while not any(x.get("event") == 3 for x in _lines(out) if x["kind"] == "published"):
+        while not any(x.get("event") == 3 for x in _lines(out) if x.get("obs") == "published"):
             assert watch.poll() is None and time.monotonic() < deadline, (tmp_path / "watch.log").read_text()
             time.sleep(0.1)
         net.partition("s", down=True)
@@ -290,7 +290,7 @@ def test_delivery_across_namespaces_survives_a_supervisor_partition(tmp_path):
         t_up = time.time()
         net.partition("s", down=False)
         code = watch.wait(timeout=700)
-        journal = [x for x in _lines(out) if x["kind"] == "journal"][0]["entries"]
+        journal = [x for x in _lines(out) if x.get("obs") == "journal"][0]["entries"]
         delivered = code == 0
         if os.environ.get("OVERSEER_E2E") == "1":
             assert delivered, f"no delivery after the partition healed: {[e['event'] for e in journal]}"
@@ -303,7 +303,7 @@ def test_delivery_across_namespaces_survives_a_supervisor_partition(tmp_path):
         from services.bringup import checks
         entries = [checks.Entry.of(e) for e in journal]
         assert checks.safety(load_cell("paper"), entries) == []
-        published = [checks.Entry.of(x) for x in _lines(out) if x["kind"] == "published"]
+        published = [checks.Entry.of(x) for x in _lines(out) if x.get("obs") == "published"]
         assert checks.consistency(entries, published) == ([], [])
         print(f"netns delivery: {'delivered' if delivered else 'not delivered'}, {len(journal)} events, "
               f"partition {PARTITION_S:.0f} s after event 3")
