@@ -10,7 +10,6 @@ resumes its state and its seq; an operator reset is adopted.
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest

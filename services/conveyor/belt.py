@@ -9,7 +9,6 @@ way to get a new parcel (or an operator's `overseer ack`).
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from typing import Callable
 
