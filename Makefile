@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml scripts/system-deps.sh
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/overseer synth models/paper.toml --out out/paper
+	$(VENV)/bin/overseer up --cell paper --until delivered
 
 test: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-osmesa} $(PY) -m pytest -q
