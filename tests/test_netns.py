@@ -213,16 +213,21 @@ def test_event_flow_across_namespaces_with_a_partitioned_supervisor(tmp_path):
 
 
 WATCH = r"""
-import json, sys, time
+import json, subprocess, sys, time
 from services.common.session import BusOptions, open_session
 from services.common.protocol.supervisor import LogEntry
 from services.supervisor.client import SupervisorClient, SupervisorUnreachable
 endpoint, out, timeout = sys.argv[1], sys.argv[2], float(sys.argv[3])
 deadline = time.monotonic() + timeout
 with open(out, "a") as f, open_session(BusOptions(connect=[endpoint])) as s:
+    redeliveries = []
     def on_log(sample):
         e = LogEntry.decode(sample.payload.to_bytes())
         f.write(json.dumps({**e.model_dump(mode="json"), "obs": "published", "seen": time.time()}) + "\n"); f.flush()
+        if e.event in (15, 17, 23) and len(redeliveries) < 5:  # a failure branch ended: deliver again, as `up` does
+            redeliveries.append(subprocess.Popen([sys.executable, "-m", "services.cli", "deliver", "--cell", "paper",
+                                                  "--connect", endpoint], stdout=subprocess.DEVNULL,
+                                                 stderr=subprocess.DEVNULL))
     sub = s.declare_subscriber("overseer/paper/supervisor/log", on_log)
     c = SupervisorClient(s, "paper", timeout=2.0)
     done = False
@@ -240,6 +245,8 @@ with open(out, "a") as f, open_session(BusOptions(connect=[endpoint])) as s:
             time.sleep(0.5)
     f.write(json.dumps({"obs": "journal", "delivered": done, "entries": [e.model_dump(mode="json") for e in entries]}) + "\n")
     sub.undeclare(); c.close()
+    for p in redeliveries:
+        p.wait(timeout=60)
 sys.exit(0 if done else 1)
 """
 
