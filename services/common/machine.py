@@ -42,8 +42,13 @@ import zenoh
 
 from des.automaton import Automaton
 from services.common import keys
-from services.common.protocol.machine import MachineCommand, MachineCommandReply, MachineStatus
+from services.common.protocol.machine import (
+    MachineCommand,
+    MachineCommandReply,
+    MachineStatus,
+)
 from services.common.protocol.supervisor import Decision, SupervisorState
+from services.common.session import undeclare_all
 from services.common.wire import WireError, to_bytes
 from services.supervisor.client import SupervisorClient, SupervisorUnreachable
 
@@ -291,12 +296,7 @@ class MachineRuntime:
                     self.behaviour.hold(self.ctx)
                 except Exception:
                     log.exception("%s: hold on stop failed", self.machine)
-        for d in reversed(self._decls):
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decls.clear()
+        undeclare_all(self._decls)
         self.client.close()
 
     def wait_started(self, timeout: float = 20.0) -> bool:

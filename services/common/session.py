@@ -122,3 +122,15 @@ def endpoint_host_port(endpoint: str) -> tuple[str, int]:
     _, _, addr = endpoint.partition("/")
     host, _, port = addr.rpartition(":")
     return host.strip("[]"), int(port)
+
+
+def undeclare_all(declarations: list) -> None:
+    """Undeclare Zenoh entities (subscribers, queryables, tokens) newest first, then forget them.
+
+    A declaration whose session is already closed raises on undeclare; at shutdown that is
+    not an error, so it is ignored.
+    """
+    for declaration in reversed(declarations):
+        with contextlib.suppress(Exception):
+            declaration.undeclare()
+    declarations.clear()

@@ -13,7 +13,13 @@ import time
 from typing import Callable
 
 from services.common import keys
-from services.common.protocol.physics import ConveyorCommand, ConveyorState, SimReply, SpawnBoxRequest
+from services.common.protocol.physics import (
+    ConveyorCommand,
+    ConveyorState,
+    SimReply,
+    SpawnBoxRequest,
+)
+from services.common.session import undeclare_all
 from services.common.wire import WireError, to_bytes
 
 log = logging.getLogger("overseer.conveyor.belt")
@@ -84,9 +90,4 @@ class SimBelt:
         return False, f"spawn_box: no reply on {key} (is the physics service running?)"
 
     def close(self) -> None:
-        for d in reversed(self._decls):
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decls.clear()
+        undeclare_all(self._decls)

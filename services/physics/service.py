@@ -27,9 +27,19 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from services.common import keys
-from services.common.protocol.physics import (BodyCommand, BodyState, ConveyorCommand, ConveyorState, FaultRequest,
-                                              ResetRobotRequest, SimClock, SimReply, SnapshotRequest,
-                                              SpawnBoxRequest)
+from services.common.protocol.physics import (
+    BodyCommand,
+    BodyState,
+    ConveyorCommand,
+    ConveyorState,
+    FaultRequest,
+    ResetRobotRequest,
+    SimClock,
+    SimReply,
+    SnapshotRequest,
+    SpawnBoxRequest,
+)
+from services.common.session import undeclare_all
 from services.common.wire import WireError, decode, to_bytes
 
 from .sim import Simulation
@@ -239,9 +249,4 @@ class PhysicsService:
                     break
                 p.error, p.payload = True, SimReply(ok=False, reason="physics service stopped").encode()
                 p.done.set()
-            for d in reversed(self._decls):
-                try:
-                    d.undeclare()
-                except Exception:
-                    pass
-            self._decls.clear()
+            undeclare_all(self._decls)

@@ -17,8 +17,14 @@ from typing import Any
 
 from services.common import keys
 from services.common.protocol.planner import PlanReply, PlanRequest, Pose2, Waypoint
+from services.common.session import undeclare_all
 from services.common.wire import WireError
-from services.planner.heightmap import MapParams, TraversabilityMap, WorldSpec, load_or_build
+from services.planner.heightmap import (
+    MapParams,
+    TraversabilityMap,
+    WorldSpec,
+    load_or_build,
+)
 from services.planner.ompl_planner import Planner
 
 log = logging.getLogger("overseer.planner")
@@ -95,12 +101,7 @@ class PlannerService:
         self._decls.append(self.session.liveliness().declare_token(keys.alive(self.cell, "planner")))
 
     def stop(self) -> None:
-        for d in reversed(self._decls):
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decls.clear()
+        undeclare_all(self._decls)
         self._stop.set()
         self._queue.put(None)
         if self._thread is not None:

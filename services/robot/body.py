@@ -16,7 +16,13 @@ from dataclasses import dataclass
 from typing import Callable
 
 from services.common import keys
-from services.common.protocol.physics import BodyCommand, BodyState, ResetRobotRequest, SimReply
+from services.common.protocol.physics import (
+    BodyCommand,
+    BodyState,
+    ResetRobotRequest,
+    SimReply,
+)
+from services.common.session import undeclare_all
 from services.common.wire import WireError, to_bytes
 
 log = logging.getLogger("overseer.robot.body")
@@ -189,12 +195,7 @@ class SimBody(Body):
         return False, f"reset_robot: no reply on {key} (is the physics service running?)"
 
     def close(self) -> None:
-        for d in reversed(self._decls):
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decls.clear()
+        undeclare_all(self._decls)
 
 
 def yaw_of_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:

@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass
 from functools import lru_cache
 
+from services.common.session import undeclare_all
 from services.robot.body import Body, BodyReading, yaw_of_quaternion
 
 log = logging.getLogger("overseer.robot.ros2")
@@ -238,9 +239,4 @@ class Ros2Body(Body):
             log.warning("Twist not sent: %s", exc)
 
     def close(self) -> None:
-        for d in reversed(self._decls):
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decls.clear()
+        undeclare_all(self._decls)

@@ -31,8 +31,15 @@ import msgpack
 import zenoh
 
 from services.common import keys
-from services.common.protocol.supervisor import (AdminReply, AdminRequest, Decision, EventSubmission,
-                                                 LogEntry, LogPage)
+from services.common.protocol.supervisor import (
+    AdminReply,
+    AdminRequest,
+    Decision,
+    EventSubmission,
+    LogEntry,
+    LogPage,
+)
+from services.common.session import undeclare_all
 from services.common.wire import MAX_PAYLOAD, PROTOCOL_VERSION, WireError, to_bytes
 from services.supervisor.engine import CompiledModel, Engine, RateLimiter, Record
 from services.supervisor.journal import Journal, Recovery
@@ -204,12 +211,7 @@ class SupervisorService:
             self._writeq.put(None)
             self._writer.join(timeout=30)
             self._writer = None
-        for d in reversed(self._decls):
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decls.clear()
+        undeclare_all(self._decls)
         self.journal.close()
         self.stopped.set()
 
