@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import signal
 import sys
+import threading
+import time
+
+#: set by a parent (overseer up, chaos) to its pid: the service stops when that parent is gone
+PARENT_ENV = "OVERSEER_PARENT_PID"
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("des.cli_synth", "synthesize a cell's supervisor from its model (SYNC, MEET, SUPCON)"),
@@ -53,6 +60,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _stop_with_parent() -> None:
+    """Stop this service (SIGTERM to itself, so it shuts down cleanly) once its parent is gone.
+
+    Services started by `overseer up` or `overseer chaos` run in their own sessions so that
+    Ctrl-C reaches only the manager; without this, a manager killed with SIGKILL would leave
+    a whole cell of orphans running.
+    """
+    try:
+        parent = int(os.environ.get(PARENT_ENV, ""))
+    except ValueError:
+        return
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -71,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module.configure(sub)
     args = sub.parse_args(rest)
+    _stop_with_parent()
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:

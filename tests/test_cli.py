@@ -43,3 +43,43 @@ def test_packages_import():
     import services.common  # noqa: F401
     for sub in ("supervisor", "robot", "conveyor", "planner", "physics"):
         __import__(f"services.{sub}")
+
+
+def test_a_managed_service_stops_when_its_parent_is_killed(tmp_path):
+    """A service started with OVERSEER_PARENT_PID exits once that parent dies (no orphans)."""
+    import os
+    import signal
+    import textwrap
+    import time
+
+    from services.common.session import free_port
+
+    port = free_port()
+    pidfile = tmp_path / "child.pid"
+    parent = textwrap.dedent(f"""
+        import os, subprocess, sys, time
+        env = {{**os.environ, "OVERSEER_PARENT_PID": str(os.getpid())}}
+        child = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
+                                  "tcp/127.0.0.1:{port}"], env=env, start_new_session=True)
+        open({str(pidfile)!r}, "w").write(str(child.pid))
+        time.sleep(120)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", parent])
+    deadline = time.monotonic() + 30
+    while not pidfile.exists() or not pidfile.read_text():
+        assert time.monotonic() < deadline, "the parent did not start its child"
+        time.sleep(0.1)
+    child = int(pidfile.read_text())
+    time.sleep(1.0)
+    os.kill(child, 0)  # the child runs while its parent lives
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        # reap it if it became our child's orphan under a subreaper; otherwise init reaps it
+        assert time.monotonic() < deadline, "the orphaned service kept running"
+        time.sleep(0.2)

@@ -72,7 +72,8 @@ class ProcessManager:
         self.backoff = backoff or Backoff()
         self.stable_after = stable_after
         self.max_crashes = max_crashes
-        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", "OVERSEER_PARENT_PID": str(os.getpid()),
+                    **(env or {})}
         self.python = python or sys.executable
         self.procs: dict[str, Managed] = {}
         self._lock = threading.RLock()
