@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import time
 
+import msgpack
+
 import pytest
 
 from des.model import load_cell
@@ -336,3 +338,86 @@ def test_machine_clis_refuse_bad_arguments_with_reasons(router):
     assert out.returncode == 1 and "does not answer" in out.stderr
     out = cli("ack", "--connect", router.endpoint, "--timeout", "1")
     assert out.returncode == 1 and "does not answer" in out.stderr
+
+
+def _logged_data(s_test, cell, machine):
+    return [e.data or {} for e in SupervisorClient(s_test, cell).log() if e.machine == machine]
+
+
+def test_a_submission_never_carries_wall_time_as_t(router, tmp_path, test_model):
+    """Without any sim clock, `t` is None and the monotonic seconds are under `wall`."""
+    cell = "rtclock1"
+    with router.session() as s_test, router.session() as s_m:
+        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+        rt = None
+        try:
+            rec = Recorder()
+            rec.go["Idle"], rec.want["Idle"] = True, 1
+            rt = make_runtime(s_m, cell, test_model, "m", rec)
+            assert wait_until(lambda: rt.state == 1, 5)
+            (data,) = _logged_data(s_test, cell, "m")
+            assert data["t"] is None
+            assert isinstance(data["wall"], float) and abs(data["wall"] - time.monotonic()) < 30
+        finally:
+            if rt:
+                rt.stop()
+            sup.close()
+
+
+def test_the_first_submission_waits_for_the_sim_clock_while_physics_is_alive(router, tmp_path, test_model):
+    """The physics service's token is up but its clock starts late: the first event waits for it
+    and carries simulation time, not monotonic seconds."""
+    cell = "rtclock2"
+    with router.session() as s_test, router.session() as s_m, router.session() as s_phys:
+        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+        token = s_phys.liveliness().declare_token(keys.alive(cell, "physics"))
+        clock = s_phys.declare_publisher(keys.sim_clock(cell))
+        rt = None
+        try:
+            rec = Recorder()
+            rec.go["Idle"], rec.want["Idle"] = True, 1
+            rt = make_runtime(s_m, cell, test_model, "m", rec)
+            rt.clock_wait_s = 30.0
+            time.sleep(0.8)
+            assert rt.state == 0 and rt.submissions == 0, rt.history
+            assert "sim/clock" in rt.waiting
+            for _ in range(5):
+                clock.put(msgpack.packb({"t": 12.5, "rate": 1.0}))
+                time.sleep(0.05)
+            assert wait_until(lambda: rt.state == 1, 5), rt.status()
+            (data,) = _logged_data(s_test, cell, "m")
+            assert data["t"] == 12.5 and "wall" not in data
+        finally:
+            if rt:
+                rt.stop()
+            clock.undeclare()
+            token.undeclare()
+            sup.close()
+
+
+def test_the_wait_for_the_sim_clock_is_bounded(router, tmp_path, test_model):
+    """Physics alive but silent: after `clock_wait_s` the machine submits anyway, with t=None."""
+    cell = "rtclock3"
+    with router.session() as s_test, router.session() as s_m, router.session() as s_phys:
+        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+        token = s_phys.liveliness().declare_token(keys.alive(cell, "physics"))
+        rt = None
+        try:
+            rec = Recorder()
+            cellm = load_cell(test_model)
+            rt = MachineRuntime(s_m, cell, "m", cellm.machines["m"], rec.behaviours(cellm.machines["m"].state_names))
+            rt.clock_wait_s = 1.0
+            rt.start()
+            assert rt.wait_started()
+            assert wait_until(lambda: rt._physics_alive, 5)
+            t0 = time.monotonic()
+            rec.go["Idle"], rec.want["Idle"] = True, 1
+            assert wait_until(lambda: rt.state == 1, 10), rt.status()
+            assert time.monotonic() - t0 >= 0.9
+            (data,) = _logged_data(s_test, cell, "m")
+            assert data["t"] is None and isinstance(data["wall"], float)
+        finally:
+            if rt:
+                rt.stop()
+            token.undeclare()
+            sup.close()

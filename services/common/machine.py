@@ -25,7 +25,12 @@ runtime owns every exchange with the supervisor, so a behaviour cannot break the
   current behaviour's `on_command`.
 
 Time is simulation time from `sim/clock` when that is published (the physics service),
-wall-clock monotonic time otherwise; behaviours read it from `ctx.now()`.
+wall-clock monotonic time otherwise; behaviours read it from `ctx.now()`.  A submission's
+`data.t` is simulation time only: while no `sim/clock` sample has arrived it is `None`
+and the monotonic seconds go in `data.wall` instead (never mistaken for simulation time).
+While the physics service is alive but its first clock sample has not arrived, the first
+submission waits for it (at most `clock_wait_s`), so the first events of a simulated cell
+carry simulation time.
 """
 
 from __future__ import annotations
@@ -239,6 +244,11 @@ class MachineRuntime:
         self._sup_alive: bool | None = None
         self._next_retry = 0.0
         self._sim_t: float | None = None
+        self._physics_alive = False
+        self.clock_wait_s = 3.0  # s: the first submission waits this long for sim/clock while physics is alive
+        self._clock_wait_from: float | None = None
+        self._submitted_once = False
+        self._clock_wait_warned = False
         self._last_status: tuple | None = None
         self._last_activity = ""
         self.activity_every = 0.25  # s: a status for a new activity text at most this often
@@ -277,6 +287,8 @@ class MachineRuntime:
         self._decls.append(self._status_pub)
         self._decls.append(s.declare_subscriber(keys.supervisor_state(self.cell), self._on_sup_state))
         self._decls.append(s.declare_subscriber(keys.sim_clock(self.cell), self._on_clock))
+        self._decls.append(s.liveliness().declare_subscriber(keys.alive(self.cell, "physics"),
+                                                             self._on_physics_alive, history=True))
         self._decls.append(s.liveliness().declare_subscriber(keys.alive(self.cell, "supervisor"),
                                                              self._on_sup_alive, history=True))
         self._decls.append(s.declare_queryable(keys.machine_command(self.cell, self.machine), self._on_command))
@@ -324,6 +336,27 @@ class MachineRuntime:
         t = clock_value(sample.payload)
         if t is not None:
             self._sim_t = t
+
+    def _on_physics_alive(self, sample) -> None:
+        self._physics_alive = sample.kind == zenoh.SampleKind.PUT
+        self._wake.set()
+
+    def _awaiting_clock(self, mono: float) -> bool:
+        """True while the first submission should wait for the first sim/clock sample: the
+        physics service is alive (so the cell has a simulation clock) and none arrived yet."""
+        if self._submitted_once or self._sim_t is not None or not self._physics_alive:
+            self._clock_wait_from = None
+            return False
+        if self._clock_wait_from is None:
+            self._clock_wait_from = mono
+        if mono - self._clock_wait_from >= self.clock_wait_s:
+            if not self._clock_wait_warned:
+                log.warning("%s: the physics service is alive but no sim/clock sample came in %.1f s; "
+                            "submitting with t=None (wall time in data.wall)", self.machine, self.clock_wait_s)
+                self._clock_wait_warned = True
+            return False
+        self.waiting = "waiting for the first sim/clock sample (the physics service is alive)"
+        return True
 
     def _on_sup_alive(self, sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
@@ -423,6 +456,9 @@ class MachineRuntime:
             if self.link == "unreachable":
                 self._publish_status()
                 return
+        if self._awaiting_clock(mono):
+            self._publish_status()
+            return
         if self.inflight is not None:  # a retransmission that got no reply yet
             if mono >= self._next_retry:
                 self._send(self.inflight)
@@ -484,7 +520,12 @@ class MachineRuntime:
     # ------------------------------------------------------------------ exchanges
     def _new_pending(self, event: int, kind: str, data: dict | None) -> _Pending:
         payload = dict(data or {})
-        payload.setdefault("t", round(self.now(), 3))
+        self._submitted_once = True
+        if self._sim_t is not None:
+            payload.setdefault("t", round(self._sim_t, 3))
+        else:  # no simulation time known: say so, and give the wall time under its own name
+            payload.setdefault("t", None)
+            payload.setdefault("wall", round(time.monotonic(), 3))
         return _Pending(self.seq + 1, event, kind, payload)
 
     def _send(self, p: _Pending) -> None:
