@@ -191,3 +191,51 @@ def test_up_with_physics_takes_the_initial_position_picture(tmp_path):
     png = Path(s["snapshots"]["1-initial-position"]).read_bytes()
     assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
     assert s["sim_s"] is not None  # the sim clock was seen
+
+
+def test_an_entry_seen_by_publication_and_by_the_log_query_is_handed_out_and_printed_once(router, tmp_path):
+    """The compose stage printed each event line twice; the watcher hands each supervisor_seq out
+    once although it sees it twice (publication + `log?since=` poll), and ComposeCell prints it once
+    even when it is given the same entry again."""
+    from services.bringup.compose_cell import ComposeCell
+    from services.bringup.watch import BusWatcher
+    from services.supervisor.process import SupervisorProcess
+
+    cell = "wdup"
+    lines: list[str] = []
+    cc = ComposeCell("paper", tmp_path / "compose", notify=lines.append)
+    cc.show_events = True
+    handed: list[int] = []
+
+    def on_entry(e):
+        handed.append(e.supervisor_seq)
+        cc._on_entry(e)
+
+    with router.session() as s_test, router.session() as s_w:
+        sup = SupervisorProcess(router.endpoint, tmp_path / "j.sqlite", cell=cell, model="paper")
+        watcher = None
+        try:
+            sup.wait_ready(s_test)
+            watcher = BusWatcher(s_w, cell, on_entry=on_entry)
+            watcher.poll_every = 0.05  # re-read the log queryable all the time, overlapping the publications
+            watcher.start()
+            time.sleep(0.5)  # the subscriptions are in place
+            client = SupervisorClient(s_test, cell)
+            for ev in (1, 3, 5):
+                assert client.submit("first_task", ev).accepted
+            deadline = time.monotonic() + 10
+            while (len(watcher.observed) < 3 or watcher.last_seq < 3) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.5)  # several more log polls
+            watcher.catch_up()
+            assert [e.supervisor_seq for e in watcher.observed] == [1, 2, 3]  # all three were published
+            for e in client.log(since=0):  # the same entries once more, by the log query
+                cc._on_entry(e)
+            client.close()
+        finally:
+            if watcher is not None:
+                watcher.close()
+            sup.close()
+    assert handed == [1, 2, 3]
+    events = [line for line in lines if line.lstrip().startswith("#")]
+    assert [line.split()[0] for line in events] == ["#1", "#2", "#3"], lines

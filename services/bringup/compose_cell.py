@@ -60,8 +60,7 @@ class ComposeCell:
         self.t0 = time.monotonic()
         self.redeliveries, self.redeliver_limit, self._delivering = 0, 5, False
         self.show_events = False
-        self.redeliveries, self.redeliver_limit, self._delivering = 0, 5, False
-        self.show_events = False
+        self._handled_seq = 0  # newest supervisor_seq handed to the listeners (each entry once)
 
     def dc(self, *args: str, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
         p = subprocess.run([*self.cmd, "-p", self.project, "-f", str(COMPOSE_FILE), *args], cwd=REPO, env=self.env,
@@ -96,14 +95,17 @@ class ComposeCell:
         self.watcher = BusWatcher(self.session, self.cell, on_entry=self._on_entry).start()
 
     def _on_entry(self, e: LogEntry) -> None:
+        """One journal entry, in supervisor_seq order: listeners, the event line, re-delivery.
+
+        Each supervisor_seq is handled once, whichever way it came (publication or log query)."""
+        if e.supervisor_seq <= self._handled_seq:
+            return
+        self._handled_seq = e.supervisor_seq
         for listener in list(self.listeners):
             try:
                 listener(e)
             except Exception as exc:
                 self.say(f"   listener failed: {exc}")
-        if self.show_events:
-            self.say(f"   #{e.supervisor_seq} {e.machine} {e.event} {e.name} -> state {e.state}")
-        redeliver_after_failure(self, e, self.redeliver_limit)
         if self.show_events:
             self.say(f"   #{e.supervisor_seq} {e.machine} {e.event} {e.name} -> state {e.state}")
         redeliver_after_failure(self, e, self.redeliver_limit)
@@ -115,7 +117,6 @@ class ComposeCell:
         self.say(f"compose: all {len(self.alive)} services alive")
 
     def deliver(self, timeout: float = 60.0) -> None:
-        self._delivering = True
         self._delivering = True
         cmd = [sys.executable, "-m", "services.cli", "deliver", "--cell", self.cell, "--connect", self.endpoint]
         deadline, last = time.monotonic() + timeout, ""
