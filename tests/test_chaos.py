@@ -183,3 +183,121 @@ def test_chaos_trial_with_kills_and_a_fault_keeps_every_invariant(tmp_path):
     assert trial["commands_seen"] > 0 and trial["publications_seen"] > 0  # the checks had data
     if E2E:
         assert deliveries == trials and faults >= 1 and p.returncode == 0, p.stdout[-3000:]
+
+
+# ---------------------------------------------------------------- the knock_box fault
+# In chaos runs at --rate max the knock dropped the box (event 2) in only ~2 of 6 trials:
+# the knock itself always clears the belt, but while the knocked box was in the air the
+# conveyor's Working behaviour saw "no box on the belt" and asked `sim/spawn_box`, which put
+# a new box on the belt before the old one landed, so `box_on_floor` was never seen.
+
+def _knock_sim():
+    from services.physics.sim import Simulation
+
+    sim = Simulation(controller="pd")
+    sim.place_robot("dock")  # the tray at the belt's end, as when the belt runs (event 19)
+    sim.run(1.0)
+    return sim
+
+
+def test_a_knock_puts_the_box_on_the_floor_wherever_it_is_on_the_belt():
+    sim = _knock_sim()
+    base_q, base_v, base_t = sim.data.qpos.copy(), sim.data.qvel.copy(), sim.data.time
+    xs = []
+    for run_s in (0.5, 3.0, 5.5):  # just placed, mid-belt, at the belt's end over the tray
+        sim.data.qpos[:], sim.data.qvel[:], sim.data.time = base_q, base_v, base_t
+        sim.conveyor.spawn_box()
+        sim.conveyor.set_speed(0.3)
+        sim.run(run_s)
+        st = sim.conveyor.state()
+        assert st["box_on_belt"], st
+        xs.append(st["box_x"])
+        sim.faults.inject("knock_box")
+        assert sim.run(3.0, until=lambda: sim.conveyor.state()["box_on_floor"]), sim.conveyor.state()
+        assert not sim.faults.knocked_box_in_flight()  # landed: a new box may come
+        sim.conveyor.set_speed(0.0)
+    assert xs[0] < -1.0 and xs[-1] > 0.2  # the three knocks covered the belt from start to end
+
+
+def test_a_knock_without_a_box_on_the_belt_is_refused_and_spawn_waits_for_the_landing():
+    sim = _knock_sim()
+    sim.conveyor.spawn_box()
+    sim.run(0.3)
+    sim.faults.inject("knock_box")
+    seen_in_flight = False
+    for _ in range(200):  # 10 ms steps until the box is down
+        sim.run(0.01)
+        st = sim.conveyor.state()
+        if st["box_on_floor"]:
+            break
+        if not st["box_on_belt"]:
+            seen_in_flight = True
+            assert sim.faults.knocked_box_in_flight()
+    assert seen_in_flight and sim.conveyor.state()["box_on_floor"]
+    assert not sim.faults.knocked_box_in_flight()
+    n_active = len(sim.faults.active)
+    with pytest.raises(ValueError, match="no box on the belt to knock: the box is on the floor"):
+        sim.faults.inject("knock_box")
+    assert len(sim.faults.active) == n_active  # nothing changed
+
+
+def test_the_physics_service_refuses_spawn_box_while_the_knocked_box_falls(module_router):
+    """Real physics process: spawn requests sent while the knocked box is in the air are
+    refused with the reason; the box reaches the floor; a spawn after the landing works."""
+    import uuid
+
+    from services.common import keys
+    from services.common.protocol.physics import ConveyorCommand, ConveyorState, FaultRequest, SimReply
+
+    name = "k" + uuid.uuid4().hex[:8]
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "physics", "--cell", name, "--world", "paper",
+                             "--connect", module_router.endpoint, "--rate", "1", "--controller", "pd"],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    states: list[ConveyorState] = []
+
+    def ask(session, kind, payload=None):
+        kw = {"timeout": 10.0} if payload is None else {"timeout": 10.0, "payload": payload}
+        (r,) = list(session.get(keys.sim_query(name, kind), **kw))
+        if r.ok is not None:
+            return True, ""
+        return False, SimReply.decode(r.err.payload.to_bytes()).reason
+
+    def wait(pred, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if states and pred(states[-1]):
+                return states[-1]
+            time.sleep(0.005)
+        raise AssertionError(f"no conveyor state satisfied the condition; last {states[-1:] or None}")
+
+    try:
+        with module_router.session() as s:
+            sub = s.declare_subscriber(keys.conveyor_state(name, "belt"),
+                                       lambda smp: states.append(ConveyorState.decode(smp.payload.to_bytes())))
+            try:
+                wait(lambda m: m.box_present, 60)
+                s.put(keys.conveyor_cmd(name, "belt"), ConveyorCommand(speed=0.3).encode())
+                wait(lambda m: m.box_on_belt and m.speed == 0.3 and m.measured_speed > 0.25)
+                ok, why = ask(s, "fault", FaultRequest(kind="knock_box").encode())
+                assert ok, why
+                wait(lambda m: not m.box_on_belt and not m.box_on_floor)  # in the air
+                refusals, ok = [], False
+                while not ok:
+                    ok, why = ask(s, "spawn_box")
+                    if not ok:
+                        refusals.append(why)
+                    assert len(refusals) < 500
+                assert refusals and all("still falling" in r for r in refusals), refusals
+                assert any(m.box_on_floor for m in states), "the box was replaced before it landed"
+                wait(lambda m: m.box_on_belt and not m.box_on_floor)  # the spawn after the landing
+                s.put(keys.conveyor_cmd(name, "belt"), ConveyorCommand(speed=0.0).encode())
+            finally:
+                sub.undeclare()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
