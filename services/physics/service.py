@@ -150,9 +150,6 @@ class PhysicsService:
         sim, r = self.sim, p.request
         try:
             if p.kind == "spawn_box":
-                if sim.faults.knocked_box_in_flight():
-                    raise ValueError("the knocked box is still falling: a new box only after it has landed "
-                                     "(so its drop is seen)")
                 sim.conveyor.spawn_box()
             elif p.kind == "reset_robot":
                 if r.site is not None and r.site not in sim.world.places:
