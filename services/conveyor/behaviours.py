@@ -78,7 +78,11 @@ class Working(_Belt):
         if s is None:
             ctx.say("waiting for the conveyor's state")
             return None
-        if not self.asked_box and self.config.spawn_if_empty and not (s.box_present and (s.box_on_belt or s.box_on_tray)):
+        if s.box_present and (s.box_on_belt or s.box_on_tray):
+            # a box was here in this state: if it then leaves the belt it dropped (2, seen by
+            # observe); asking for a new one would replace a falling box before it lands
+            self.asked_box = True
+        if not self.asked_box and self.config.spawn_if_empty:
             self.asked_box = True
             ok, why = self.belt.spawn_box()
             ctx.say(f"no box on the belt: {why}")
