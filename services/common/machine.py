@@ -311,6 +311,15 @@ class MachineRuntime:
         undeclare_all(self._decls)
         self.client.close()
 
+    def run_until(self, stop: threading.Event, poll: float = 0.2) -> None:
+        """Start, serve until `stop` is set (a service's main loop), then stop, whatever happens."""
+        self.start()
+        try:
+            while not stop.is_set():
+                stop.wait(poll)
+        finally:
+            self.stop()
+
     def wait_started(self, timeout: float = 20.0) -> bool:
         """Block until the runtime has taken its local state from the supervisor."""
         deadline = time.monotonic() + timeout

@@ -65,13 +65,10 @@ def run(args: argparse.Namespace) -> int:
                                          speed=args.speed, spawn_if_empty=not args.no_spawn,
                                          belt_end_x=None if end is None else end.x, box_half=args.box_size / 2)))
             belt.on_state(lambda _s: runtime.wake())
-            runtime.start()
             print(f"overseer conveyor: {args.machine} on cell {args.cell}, belt {args.conveyor}", flush=True)
             try:
-                while not stop.is_set():
-                    stop.wait(0.2)
+                runtime.run_until(stop)
             finally:
-                runtime.stop()
                 belt.close()
     except Exception as exc:
         print(f"overseer conveyor: cannot run: {exc}", file=sys.stderr)

@@ -102,13 +102,10 @@ def run(args: argparse.Namespace) -> int:
             behaviours = first_task_behaviours(kit) if args.task == "first" else second_task_behaviours(kit)
             runtime = MachineRuntime(session, args.cell, machine, automaton, behaviours)
             body.on_reading(lambda _r: runtime.wake())
-            runtime.start()
             print(f"overseer robot: {machine} ({args.task} task) on cell {args.cell}, body {args.body}", flush=True)
             try:
-                while not stop.is_set():
-                    stop.wait(0.2)
+                runtime.run_until(stop)
             finally:
-                runtime.stop()
                 body.close()
     except Exception as exc:
         print(f"overseer robot: cannot run: {exc}", file=sys.stderr)
