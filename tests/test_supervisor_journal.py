@@ -179,6 +179,43 @@ def test_repair_on_request_keeps_the_good_prefix_and_a_copy(tmp_path, model):
         j.close()
 
 
+def wal_end(wal: str) -> int:
+    """Where the frames of the current WAL generation end (the file itself is preallocated):
+    frames follow the 32-byte header while their salts are the header's."""
+    with open(wal, "rb") as f:
+        data = f.read()
+    page = int.from_bytes(data[8:12], "big")
+    salts, pos = data[16:24], 32
+    while pos + 24 + page <= len(data) and data[pos + 8:pos + 16] == salts:
+        pos += 24 + page
+    return pos
+
+
+def test_wal_is_preallocated_and_reused_not_grown(tmp_path, model):
+    """Commits overwrite a WAL written ahead (cheaper fdatasync than appending), and the
+    writer's checkpoints make SQLite start over at its beginning instead of growing it."""
+    path = tmp_path / "j.sqlite"
+    j = Journal(path, "paper", model.digest, wal_prealloc=256 * 1024)
+    eng = Engine(model)
+    recover(eng, j)
+    wal = f"{path}-wal"
+    try:
+        assert os.path.getsize(wal) == 256 * 1024
+        for _ in range(400):
+            j.append(run_cycles(eng, 1))
+            j.checkpoint_if_due()
+        assert j.checkpoints >= 3
+        assert os.path.getsize(wal) == 256 * 1024  # reused, never appended to
+        assert wal_end(wal) < 256 * 1024
+    finally:
+        j.close()
+    j2, eng2, rec = reopen(path, model)
+    try:
+        assert rec.last_seq == 400 and eng2.view() == eng.view() and j2.verify() == 400
+    finally:
+        j2.close()
+
+
 def test_torn_wal_frame_is_an_unfinished_commit_and_is_dropped(tmp_path, model):
     """A crash in the middle of a commit leaves a partial WAL frame: SQLite discards it
     (its frame checksum fails), so the journal ends at the last complete commit.  That
@@ -188,21 +225,21 @@ def test_torn_wal_frame_is_an_unfinished_commit_and_is_dropped(tmp_path, model):
     eng = Engine(model)
     recover(eng, j)
     recs = run_cycles(eng, 10)
-    j.append(recs[:9])
-    j._stop.set()  # no background checkpoint: keep the frames in the WAL
-    j._checkpointer.join()
+    j.append(recs[:9])  # (no checkpoint is due: the frames stay in the WAL)
     wal = f"{path}-wal"
-    size_before = os.path.getsize(wal)
+    end_before = wal_end(wal)
     j.append(recs[9:])
-    size_after = os.path.getsize(wal)
-    assert size_after > size_before
+    end_after = wal_end(wal)
+    assert end_after > end_before
     # simulate the crash: copy the files as they would be with the last commit half-written
     crash = tmp_path / "crash.sqlite"
     with open(path, "rb") as f:
         open(crash, "wb").write(f.read())
     with open(wal, "rb") as f:
-        data = f.read()
-    open(f"{crash}-wal", "wb").write(data[:size_before + (size_after - size_before) // 2])
+        data = bytearray(f.read())
+    cut = end_before + (end_after - end_before) // 2
+    data[cut:end_after] = bytes(end_after - cut)  # the rest of the last frame never reached the disk
+    open(f"{crash}-wal", "wb").write(data)
     j.close()
     j2, eng2, rec = reopen(crash, model)
     try:
@@ -282,3 +319,37 @@ def test_fast_submission_decoding_agrees_with_the_model():
     check()
     good = msgpack.packb({"seq": 3, "event": 5, "kind": "request"})
     assert fast_submission(good) == EventSubmission.decode(good)
+
+
+def test_hot_path_encodings_equal_the_pydantic_ones(model):
+    """The service builds replies and the state view without pydantic: same bytes as the
+    models, through accepted events, refusals, a halt and a reset."""
+    from services.common.protocol.supervisor import Decision, SupervisorState
+
+    eng = Engine(model)
+    assert eng.view_bytes() == eng.view().encode()
+    outcomes = []
+    for i in range(12):
+        ev = NOMINAL[i % len(NOMINAL)]
+        machine = model.events[ev].machine
+        outcomes.append(eng.decide(machine, eng.memory[machine].seq + 1, ev, "request"))
+        assert eng.view_bytes() == eng.view().encode()
+    outcomes.append(eng.decide("first_task", 1, 1, "request"))  # replay: refused
+    outcomes.append(eng.decide("first_task", eng.memory["first_task"].seq, 1, "request"))  # retransmission
+    # an impossible report halts the supervisor
+    unc = next(e for e in model.events.values() if not e.controllable and e.machine == "conveyor")
+    for _ in range(3):
+        o = eng.decide("conveyor", eng.memory["conveyor"].seq + 1, unc.code, "report")
+        outcomes.append(o)
+        if eng.mode == "halted":
+            break
+    assert eng.mode == "halted"
+    assert eng.view_bytes() == eng.view().encode()
+    eng.reset("tester", "test")
+    assert eng.view_bytes() == eng.view().encode()
+    assert SupervisorState.decode(eng.view_bytes()) == eng.view()
+    for o in outcomes:
+        assert o.encode() == o.decision.encode()
+        assert Decision.decode(o.encode()) == o.decision
+        assert o.accepted == o.decision.accepted
+    assert {o.decision.code for o in outcomes} >= {"accepted", "replay", "halted"}

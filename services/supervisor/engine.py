@@ -17,7 +17,17 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgpack
+
 from services.common.protocol.supervisor import Decision, LastEvent, SupervisorState
+from services.common.wire import PROTOCOL_VERSION
+
+
+def decision_bytes(accepted: bool, code: str, reason: str, supervisor_seq: int, state: int) -> bytes:
+    """`Decision(...).encode()` without pydantic, for decisions built from our own state
+    (the hot path: one per submission); tests check both give the same bytes."""
+    return msgpack.packb({"v": PROTOCOL_VERSION, "accepted": accepted, "code": code, "reason": reason,
+                          "supervisor_seq": supervisor_seq, "state": state}, use_bin_type=True)
 
 
 class ModelMismatch(RuntimeError):
@@ -150,21 +160,59 @@ class Record:
         return Decision.model_construct(accepted=self.kind == "event", code=self.code, reason=self.reason,
                                         supervisor_seq=self.supervisor_seq, state=self.state)
 
+    def decision_bytes(self) -> bytes:
+        return decision_bytes(self.kind == "event", self.code, self.reason, self.supervisor_seq, self.state)
 
-@dataclass
+
 class MachineMemory:
-    """What idempotency needs per machine: its last recorded seq and that decision."""
+    """What idempotency needs per machine: its last recorded seq and that decision.
 
-    seq: int = 0
-    event: int | None = None
-    kind: str = ""
-    decision: Decision | None = None
+    The decision is kept as the record it came from and built only when asked for (a
+    retransmission, a snapshot): most decisions are never asked for again."""
+
+    __slots__ = ("seq", "event", "kind", "_decision", "_record")
+
+    def __init__(self, seq: int = 0, event: int | None = None, kind: str = "",
+                 decision: Decision | None = None, record: Record | None = None) -> None:
+        self.seq, self.event, self.kind, self._decision, self._record = seq, event, kind, decision, record
+
+    @property
+    def decision(self) -> Decision | None:
+        if self._decision is None and self._record is not None:
+            self._decision = self._record.decision()
+        return self._decision
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, MachineMemory) and (self.seq, self.event, self.kind, self.decision) == \
+            (other.seq, other.event, other.kind, other.decision)
+
+    def __repr__(self) -> str:
+        return f"MachineMemory(seq={self.seq}, event={self.event}, kind={self.kind!r}, decision={self.decision!r})"
 
 
-@dataclass
 class Outcome:
-    decision: Decision
-    record: Record | None = None  # set when the decision must be journaled before the reply
+    """A decision, and the journal record that must be durable before it is sent (if any)."""
+
+    __slots__ = ("_decision", "record")
+
+    def __init__(self, decision: Decision | None = None, record: Record | None = None) -> None:
+        self._decision, self.record = decision, record
+
+    @property
+    def decision(self) -> Decision:
+        if self._decision is None:
+            self._decision = self.record.decision()
+        return self._decision
+
+    @property
+    def accepted(self) -> bool:
+        return self._decision.accepted if self._decision is not None else self.record.kind == "event"
+
+    def encode(self) -> bytes:
+        """The reply's bytes (as `decision.encode()`; without pydantic when from a record)."""
+        if self._decision is None:
+            return self.record.decision_bytes()
+        return self._decision.encode()
 
 
 class RateLimiter:
@@ -206,6 +254,7 @@ class Engine:
         self.halt_reason = ""
         self.memory: dict[str, MachineMemory] = {m: MachineMemory() for m in model.machine_ids}
         self._last: tuple | None = None  # (supervisor_seq, kind, machine, event, name) of the last record
+        self._enabled_cache: dict[tuple, dict[str, list[int]]] = {}
 
     @property
     def last_event(self) -> LastEvent | None:
@@ -290,7 +339,8 @@ class Engine:
         rec = Record(supervisor_seq=self.supervisor_seq + 1, kind="event", machine=machine, seq=seq,
                      event=event, state=sup_next, mode=self.mode, at=self.clock(),
                      submission_kind=kind, data=data)
-        return Outcome(self.apply(rec), rec)
+        self.apply(rec)
+        return Outcome(None, rec)
 
     def _halt(self, machine, seq, event, kind, why, data) -> Outcome:
         rec = Record(supervisor_seq=self.supervisor_seq + 1, kind="halt", machine=machine, seq=seq,
@@ -298,13 +348,14 @@ class Engine:
                      reason=f"{why}; supervisor halted, every controllable event disabled until "
                             "an operator runs `overseer supervisor reset`",
                      code="halted", submission_kind=kind, data=data)
-        return Outcome(self.apply(rec), rec)
+        self.apply(rec)
+        return Outcome(None, rec)
 
     # ------------------------------------------------------------------ replay
-    def apply(self, rec: Record) -> Decision:
+    def apply(self, rec: Record) -> None:
         """Apply one record (fresh, or replayed from the journal), checking it fits the model.
 
-        Returns the record's decision (what a retransmission of its seq gets back)."""
+        Its decision is what a retransmission of its seq gets back (`memory`)."""
         m = self.model
         if rec.supervisor_seq != self.supervisor_seq + 1:
             raise ModelMismatch(f"journal entry {rec.supervisor_seq} follows entry {self.supervisor_seq}")
@@ -331,12 +382,10 @@ class Engine:
         else:
             raise ModelMismatch(f"journal entry {rec.supervisor_seq}: unknown kind {rec.kind!r}")
         self.supervisor_seq = rec.supervisor_seq
-        decision = rec.decision()
         if rec.kind != "reset":
-            self.memory[rec.machine] = MachineMemory(rec.seq, rec.event, rec.submission_kind, decision)
+            self.memory[rec.machine] = MachineMemory(rec.seq, rec.event, rec.submission_kind, record=rec)
         name = m.event_name(rec.event) if rec.kind == "event" else rec.kind
         self._last = (rec.supervisor_seq, rec.kind, rec.machine, rec.event, name)
-        return decision
 
     # ------------------------------------------------------------------ snapshots
     def snapshot(self) -> dict[str, Any]:
@@ -364,6 +413,22 @@ class Engine:
 
     # ------------------------------------------------------------------ views
     def enabled(self) -> dict[str, list[int]]:
+        """Per machine, the events accepted now (a fresh dict; see `_enabled_now` for the cached one)."""
+        return {k: list(v) for k, v in self._enabled_now().items()}
+
+    def _enabled_now(self) -> dict[str, list[int]]:
+        """`enabled`, cached per (state, machine states, mode): the same few combinations recur
+        on every cycle, and the state view is built after every decision.  Do not mutate."""
+        key = (self.state, tuple(self.locals.values()), self.mode)
+        hit = self._enabled_cache.get(key)
+        if hit is not None:
+            return hit
+        if len(self._enabled_cache) > 4096:
+            self._enabled_cache.clear()
+        out = self._enabled_cache[key] = self._compute_enabled()
+        return out
+
+    def _compute_enabled(self) -> dict[str, list[int]]:
         out = {}
         for mid in self.model.machine_ids:
             evs = self.model.allowed(self.state, mid)
@@ -383,6 +448,23 @@ class Engine:
             machine_states={k: m.local_names[k][v] for k, v in self.locals.items()},
             enabled=self.enabled(), seqs={k: v.seq for k, v in self.memory.items()},
             mode=self.mode, reason=self.halt_reason, last_event=self.last_event)
+
+    def view_bytes(self) -> bytes:
+        """`view().encode()` without pydantic (built after every decision, before its reply:
+        a state query must never show a state older than a decision already sent).  Tests
+        check both give the same bytes."""
+        m = self.model
+        locals_ = self.locals
+        le = self._last
+        return msgpack.packb({
+            "v": PROTOCOL_VERSION, "cell": m.cell_name, "model": m.digest, "seq": self.supervisor_seq,
+            "state": self.state, "machines": locals_,
+            "machine_states": {k: m.local_names[k][v] for k, v in locals_.items()},
+            "enabled": self._enabled_now(), "seqs": {k: v.seq for k, v in self.memory.items()},
+            "mode": self.mode, "reason": self.halt_reason,
+            "last_event": None if le is None else {"supervisor_seq": le[0], "kind": le[1], "machine": le[2],
+                                                   "event": le[3], "name": le[4]},
+        }, use_bin_type=True)
 
     def _local_label(self, machine: str) -> str:
         s = self.locals[machine]

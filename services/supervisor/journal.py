@@ -19,6 +19,15 @@ Why each piece:
 - Snapshots: every `snapshot_every` entries the engine state is stored (checksummed and
   anchored to the chain hash of its entry), so recovery reads one snapshot plus at most
   `snapshot_every` entries however long the history; `verify` checks the whole chain.
+- A preallocated, reused WAL: a commit's fdatasync costs about 0.15 ms when the WAL frame
+  overwrites blocks already on disk, against 0.3-0.4 ms when it appends (the file size
+  changes, so ext4 must also commit its metadata journal).  So on open, once SQLite has
+  checkpointed and removed the old WAL, a fresh WAL of `wal_prealloc` zero bytes is
+  written and fsync'd (with its directory) before the first commit: a zero header is an
+  empty WAL to SQLite.  The writer itself checkpoints (`checkpoint_if_due`, called after
+  the replies are out) before the WAL outgrows it; since no commit runs concurrently the
+  checkpoint is complete and SQLite's next commit restarts at the start of the file,
+  overwriting, never growing it (journal_size_limit keeps it from being truncated).
 """
 
 from __future__ import annotations
@@ -109,11 +118,19 @@ class Recovery:
 class Journal:
     """One SQLite file; one writer (the service's decision thread), thread-safe readers."""
 
-    CHECKPOINT_SECONDS = 30.0  # background WAL checkpoint at least this often
-    CHECKPOINT_WAL_BYTES = 8 << 20  # or as soon as the WAL is this big
+    WAL_PREALLOC = 8 << 20  # bytes of WAL written ahead (0: let SQLite grow it)
+    FRAME = 4096 + 24  # one WAL frame: a page and its header
 
-    def __init__(self, path: str | os.PathLike, cell: str, model: str, snapshot_every: int = 1000):
+    def __init__(self, path: str | os.PathLike, cell: str, model: str, snapshot_every: int = 1000,
+                 wal_prealloc: int | None = None):
         self.path = str(path)
+        self.wal_prealloc = self.WAL_PREALLOC if wal_prealloc is None else max(0, int(wal_prealloc))
+        # checkpoint when the WAL written since the last one may reach half the preallocation
+        self.checkpoint_bytes = max(self.FRAME * 16, self.wal_prealloc // 2) if self.wal_prealloc else 4 << 20
+        self._wal_est = 0  # WAL bytes written since the last complete checkpoint (an upper estimate)
+        self._next_checkpoint = self.checkpoint_bytes
+        self.checkpoints = 0
+        self.checkpoint_seconds = array("d")
         self.cell = cell
         self.model = model
         self.snapshot_every = max(1, int(snapshot_every))
@@ -123,8 +140,6 @@ class Journal:
         self._chain = genesis(cell, model)
         self.last_seq = 0
         self._last_snapshot = 0
-        self._checkpointer: threading.Thread | None = None
-        self._stop = threading.Event()
         self._lock_fd: int | None = None
         self.commit_seconds = array("d")
         self.entries_written = 0
@@ -142,9 +157,7 @@ class Journal:
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self._lock_exclusive()
         try:
-            self._db = self._connect()
-            self._db.execute("PRAGMA wal_autocheckpoint=0")  # checkpoints run in the background
-            self._db.execute("PRAGMA journal_size_limit=67108864")  # a reset WAL shrinks back to 64 MiB
+            self._db = self._writer_connection()
             self._db.executescript(_SCHEMA)
             self._check_meta()
             try:
@@ -153,6 +166,12 @@ class Journal:
                 if not repair:
                     raise
                 rec = self._repair(exc)
+            if self.wal_prealloc:
+                # closing the only connection checkpoints the WAL into the file and removes it
+                self._db.close()
+                self._db = None
+                self._preallocate_wal()
+                self._db = self._writer_connection()
         except sqlite3.DatabaseError as exc:
             self.close()
             raise JournalError(f"journal {self.path} is unreadable ({exc}); refusing to start: "
@@ -161,11 +180,39 @@ class Journal:
             self.close()
             raise
         self._reader = self._connect()
-        self._checkpointer = threading.Thread(target=self._checkpoint_loop, name="journal-checkpoint",
-                                              daemon=True)
-        self._checkpointer.start()
         rec.seconds = time.perf_counter() - t0
         return rec
+
+    def _writer_connection(self) -> sqlite3.Connection:
+        db = self._connect()
+        db.execute("PRAGMA wal_autocheckpoint=0")  # the writer checkpoints itself, see checkpoint_if_due
+        # a restarted WAL is cut back only above this (> wal_prealloc: the preallocation stays)
+        db.execute(f"PRAGMA journal_size_limit={max(64 << 20, 2 * self.wal_prealloc)}")
+        return db
+
+    def _preallocate_wal(self) -> None:
+        """Write the WAL file ahead (zeros, fsync'd, directory too) so commits overwrite it.
+
+        Only when there is no WAL: one that survived (a checkpoint that could not finish,
+        another process reading) may hold committed transactions and is left to SQLite."""
+        wal = f"{self.path}-wal"
+        try:
+            fd = os.open(wal, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            return
+        try:
+            chunk = bytes(1 << 20)
+            left = self.wal_prealloc
+            while left > 0:
+                left -= os.write(fd, chunk[:min(left, len(chunk))])
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        dfd = os.open(os.path.dirname(os.path.abspath(wal)), os.O_RDONLY)
+        try:
+            os.fsync(dfd)  # the file itself must survive a power loss, not just its blocks
+        finally:
+            os.close(dfd)
 
     def _lock_exclusive(self) -> None:
         """One supervisor per journal: two writers would fork the history."""
@@ -281,9 +328,10 @@ class Journal:
         if not records:
             return
         snapshots = [] if snapshot is None else [snapshot] if isinstance(snapshot, dict) else list(snapshot)
-        rows, prev, chains = [], self._chain, {}
+        rows, prev, chains, size = [], self._chain, {}, 0
         for rec in records:
             body = msgpack.packb(rec.to_dict(), use_bin_type=True)
+            size += len(body)
             prev = chain(prev, body)
             chains[rec.supervisor_seq] = prev
             rows.append((rec.supervisor_seq, rec.kind, rec.machine, rec.seq, rec.event, rec.state,
@@ -296,6 +344,7 @@ class Journal:
             if seq in chains:
                 body = msgpack.packb(snap, use_bin_type=True)
                 snap_rows.append((seq, chains[seq], body, _snapshot_checksum(seq, chains[seq], body)))
+                size += len(body)
         db = self._db
         t0 = time.perf_counter()
         db.execute("BEGIN IMMEDIATE")
@@ -310,9 +359,30 @@ class Journal:
         if len(self.commit_seconds) < 1_000_000:
             self.commit_seconds.append(time.perf_counter() - t0)
         self.entries_written += len(rows)
+        # pages a commit writes: the table's last leaf and index pages, plus the new rows
+        # (body + hash + columns, ~2x the body), rounded up: an over-estimate on purpose
+        self._wal_est += self.FRAME * (2 + (2 * size + 100 * len(rows)) // 4096)
         self.last_seq, self._chain = rows[-1][0], prev
         if snap_rows:
             self._last_snapshot = max(r[0] for r in snap_rows)
+
+    def checkpoint_if_due(self) -> bool:
+        """Checkpoint from the writer (between commits) before the WAL outgrows its preallocation.
+
+        Run by the thread that commits, after the replies are sent: with no commit running
+        the checkpoint is complete (unless a reader holds an old snapshot; then it is retried
+        a little later), and SQLite's next commit starts over at the beginning of the WAL."""
+        if self._wal_est < self._next_checkpoint or self._db is None:
+            return False
+        t0 = time.perf_counter()
+        _busy, log_frames, done = self._db.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+        self.checkpoint_seconds.append(time.perf_counter() - t0)
+        self.checkpoints += 1
+        if log_frames >= 0 and done == log_frames:
+            self._wal_est, self._next_checkpoint = 0, self.checkpoint_bytes
+        else:  # a reader kept some frames: try again after a few more commits
+            self._next_checkpoint = self._wal_est + 64 * self.FRAME
+        return True
 
     def stats(self) -> str:
         """One line on the commits of this run (group-commit batch size, commit time incl. fsync)."""
@@ -321,9 +391,11 @@ class Journal:
             return "journal: no commits"
         def q(p):
             return t[min(len(t) - 1, round(p / 100 * (len(t) - 1)))] * 1e3
+        ck = (f"; {self.checkpoints} checkpoints, max {max(self.checkpoint_seconds) * 1e3:.1f} ms"
+              if self.checkpoint_seconds else "")
         return (f"journal: {len(t)} commits of {self.entries_written} entries (mean batch "
                 f"{self.entries_written / len(t):.1f}); commit incl. fsync p50 {q(50):.3f} ms, "
-                f"p99 {q(99):.3f} ms, max {t[-1] * 1e3:.3f} ms")
+                f"p99 {q(99):.3f} ms, max {t[-1] * 1e3:.3f} ms{ck}")
 
     @property
     def last_snapshot_seq(self) -> int:
@@ -350,34 +422,7 @@ class Journal:
             self.last_seq, self._chain = saved
 
     # ------------------------------------------------------------------ housekeeping
-    def _checkpoint_loop(self) -> None:
-        try:
-            conn = self._connect()
-        except sqlite3.Error:
-            return
-        wal, last = f"{self.path}-wal", time.monotonic()
-        try:
-            while not self._stop.wait(1.0):
-                # rarely (its fsync competes with the commits' fsyncs), but before the WAL grows big
-                try:
-                    big = os.path.getsize(wal) > self.CHECKPOINT_WAL_BYTES
-                except OSError:
-                    big = False
-                if not big and time.monotonic() - last < self.CHECKPOINT_SECONDS:
-                    continue
-                try:
-                    conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
-                except sqlite3.Error:
-                    pass
-                last = time.monotonic()
-        finally:
-            conn.close()
-
     def close(self) -> None:
-        self._stop.set()
-        if self._checkpointer is not None:
-            self._checkpointer.join(timeout=5)
-            self._checkpointer = None
         for name in ("_reader", "_db"):
             conn = getattr(self, name)
             if conn is not None:

@@ -140,6 +140,7 @@ class SupervisorService:
         self.recovery: Recovery | None = None
         self.key_event_prefix = keys.supervisor_event(self.cell, "X")[:-1]
         self.key_state = keys.supervisor_state(self.cell)
+        self._key_state_expr = zenoh.KeyExpr(self.key_state)
         self.key_log = keys.supervisor_log(self.cell)
         self.key_admin = keys.supervisor_admin(self.cell)
         self.decisions = 0
@@ -270,7 +271,7 @@ class SupervisorService:
                 pass
 
     def _on_state(self, query) -> None:
-        self._send(query, self.key_state, self._state_bytes)
+        self._send(query, self._key_state_expr, self._state_bytes)
 
     def _on_log(self, query) -> None:
         try:
@@ -334,7 +335,7 @@ class SupervisorService:
             self._last_snap_seq = records[-1].supervisor_seq
         item = _Commit(records, replies, snaps)
         if records:
-            item.state_bytes = self.engine.view().encode()
+            item.state_bytes = self.engine.view_bytes()
             item.committed = (self.engine.supervisor_seq, self.engine.state)
         return item
 
@@ -421,6 +422,10 @@ class SupervisorService:
                 self._pub_state.put(self._state_bytes)
             except Exception as exc:
                 log.warning("publication failed: %s", exc)
+            try:  # between commits, off the reply path: keeps the preallocated WAL reused
+                self.journal.checkpoint_if_due()
+            except Exception as exc:  # a checkpoint is housekeeping; the next one retries
+                log.warning("journal checkpoint failed: %s", exc)
         return True
 
     def _loop(self) -> None:
@@ -453,7 +458,8 @@ class SupervisorService:
                 pass
 
     def _check(self, query, now: float):
-        """(key, machine, submission) of a well-formed submission, or (key, None, refusal bytes)."""
+        """(key, machine, (seq, event, kind, data)) of a well-formed submission, or
+        (key, None, refusal bytes)."""
         key = str(query.key_expr)
         prefix = self.key_event_prefix
         machine = key[len(prefix):] if key.startswith(prefix) else ""
@@ -470,7 +476,11 @@ class SupervisorService:
         try:
             payload = query.payload
             raw = b"" if payload is None else payload.to_bytes()
-            return key, machine, fast_submission(raw) or EventSubmission.decode(raw)
+            fields = _fast_fields(raw)
+            if fields is None:
+                sub = EventSubmission.decode(raw)
+                fields = (sub.seq, sub.event, sub.kind, sub.data)
+            return key, machine, fields
         except WireError as exc:
             return key, None, self._refusal(machine, "bad_payload", str(exc), key)
 
@@ -482,21 +492,22 @@ class SupervisorService:
         for q in batch:
             key, machine, sub = self._check(q, now)
             if machine is None:
-                replies.append((q, key, sub))
+                replies.append((q, q.key_expr, sub))
                 continue
-            out = eng.decide(machine, sub.seq, sub.event, sub.kind, sub.data)
+            seq, event, kind, data = sub
+            out = eng.decide(machine, seq, event, kind, data)
             if out.record is not None:
                 records.append(out.record)
-            d = out.decision
-            if not d.accepted:
+            if not out.accepted:
+                d = out.decision
                 self._rejections.warning(f"{machine}/{d.code}",
-                                         f"{machine} seq {sub.seq} {sub.kind} {sub.event}: {d.code}: {d.reason}")
-            replies.append((q, key, d.encode()))
+                                         f"{machine} seq {seq} {kind} {event}: {d.code}: {d.reason}")
+            replies.append((q, q.key_expr, out.encode()))  # the query's own KeyExpr: not parsed again
         self.decisions += len(batch)
         return self._item(records, replies)
 
     def _publish_view(self) -> None:
-        self._state_bytes = self.engine.view().encode()
+        self._state_bytes = self.engine.view_bytes()
         self._committed = (self.engine.supervisor_seq, self.engine.state)
 
 
@@ -508,9 +519,18 @@ _EVENT_MAX = EventSubmission.model_fields["event"].metadata[1].le
 def fast_submission(raw: bytes) -> EventSubmission | None:
     """The common, plainly valid submission without pydantic's validation (hot path).
 
-    Accepts only a strict subset of what `EventSubmission` accepts (exact types, no
-    `data`), built to the same value; anything else returns None and goes through the
+    Accepts only a strict subset of what `EventSubmission` accepts (exact types, `data`
+    absent or None), built to the same value; anything else returns None and goes through the
     full validation, which gives the precise reason for a refusal."""
+    fields = _fast_fields(raw)
+    if fields is None:
+        return None
+    seq, event, kind, _ = fields
+    return EventSubmission.model_construct(v=PROTOCOL_VERSION, seq=seq, event=event, kind=kind, data=None)
+
+
+def _fast_fields(raw: bytes) -> tuple[int, int, str, None] | None:
+    """`fast_submission` as the plain (seq, event, kind, data) tuple the service uses."""
     if len(raw) > MAX_PAYLOAD or not raw:
         return None
     try:
@@ -520,13 +540,15 @@ def fast_submission(raw: bytes) -> EventSubmission | None:
     if type(obj) is not dict:
         return None
     v = obj.pop("v", PROTOCOL_VERSION)
+    if "data" in obj and obj.pop("data") is not None:  # `data: None` is what EventSubmission.encode sends
+        return None
     if obj.keys() != _FAST_KEYS or type(v) is not int or v != PROTOCOL_VERSION:
         return None
     seq, event, kind = obj["seq"], obj["event"], obj["kind"]
     if (type(seq) is not int or not 1 <= seq <= _SEQ_MAX or type(event) is not int
             or not 0 <= event <= _EVENT_MAX or kind not in ("request", "report")):
         return None
-    return EventSubmission.model_construct(v=v, seq=seq, event=event, kind=kind, data=None)
+    return seq, event, kind, None
 
 
 def log_entry_dict(model: CompiledModel, r: Record) -> dict[str, Any]:
