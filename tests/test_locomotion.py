@@ -23,6 +23,7 @@ import pytest  # noqa: E402
 from services.physics.locomotion import (DOCK_TRAY_HEIGHT, STAND_HEIGHT, BodyCommand,  # noqa: E402
                                          LocomotionController)
 from services.physics.locomotion import test_world  # noqa: E402
+from services.physics.locomotion.controller import TRAY_ABOVE_TRUNK  # noqa: E402
 from services.physics.locomotion.kinematics import LEGS, ROBOT_XML  # noqa: E402
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "locomotion"
@@ -43,8 +44,7 @@ def make(stairs=None, box=False):
 
 def place_box_on_tray(model, data, ctl):
     adr = model.jnt_qposadr[model.body("box").jntadr[0]]
-    tray = model.geom(PREFIX + "tray")
-    top = data.geom_xpos[tray.id][2] + tray.size[2]
+    top = data.xpos[ctl.trunk][2] + TRAY_ABOVE_TRUNK  # the tray rollers' tops
     x, y = data.xpos[ctl.trunk][:2]
     data.qpos[adr:adr + 7] = (x, y, top + 0.1505, 1, 0, 0, 0)
     mujoco.mj_forward(model, data)
@@ -74,7 +74,8 @@ def test_model_loads_in_mujoco_and_pinocchio_with_the_same_feet():
     data = mujoco.MjData(model)
     pm = pin.buildModelFromMJCF(str(ROBOT_XML))
     pd = pm.createData()
-    assert model.nu == 12 and pm.nq == model.nq == 19
+    # 12 leg servos and the powered tray's 6 roller motors; Pinocchio sees the same 18 joints
+    assert model.nu == 18 and pm.nq == model.nq == 25
     assert abs(sum(model.body_mass) - 20.0) < 0.5
     assert all(abs(r) <= 55 for r in model.actuator_forcerange.ravel())
     rng = np.random.default_rng(1)
@@ -83,7 +84,7 @@ def test_model_loads_in_mujoco_and_pinocchio_with_the_same_feet():
         quat /= np.linalg.norm(quat)
         data.qpos[:3] = rng.uniform(-1, 1, 3)
         data.qpos[3:7] = quat
-        data.qpos[7:] = rng.uniform(-0.5, 0.5, 12)
+        data.qpos[7:] = rng.uniform(-0.5, 0.5, model.nq - 7)
         mujoco.mj_kinematics(model, data)
         q = np.concatenate([data.qpos[:3], quat[[1, 2, 3, 0]], data.qpos[7:]])
         pin.framesForwardKinematics(pm, pd, q)
@@ -117,10 +118,10 @@ def test_stands_ten_seconds():
 
 def test_lie_brings_tray_to_docking_height_and_stand_raises_it():
     model, data, ctl = make()
-    tray = model.geom(PREFIX + "tray")
+    rollers = [model.geom(f"{PREFIX}tray_roller_{i}") for i in range(6)]
 
-    def tray_top():
-        return data.geom_xpos[tray.id][2] + tray.size[2]
+    def tray_top():  # the powered tray's surface: the tops of its rollers
+        return max(data.geom_xpos[r.id][2] + r.size[0] for r in rollers)
 
     run(model, data, ctl, 1.0, BodyCommand(mode="stand"))
     standing = tray_top()

@@ -237,10 +237,40 @@ def _steadily(predicate, times: int = 10):
     return check
 
 
-def test_box_rides_the_belt_onto_the_docked_tray_and_stays_when_standing(sim):
+def _box_in_tray_frame(world):
+    """Box centre in the tray's frame, and its tilt relative to the tray (degrees)."""
+    d = world.data
+    tray_rot = d.xmat[world.tray_body].reshape(3, 3)
+    rel = tray_rot.T @ (d.xpos[world.box_body] - d.xpos[world.tray_body])
+    cos_tilt = (tray_rot.T @ d.xmat[world.box_body].reshape(3, 3))[2, 2]
+    return rel, float(np.degrees(np.arccos(np.clip(cos_tilt, -1.0, 1.0))))
+
+
+def _dock_and_receive(s: Simulation, tray: float, dx: float = 0.0, belt: float = 0.3):
+    """Lie at the dock (dx m further from the belt), run the belt and the tray rollers until the box is still."""
+    s.place_robot("dock", mode="lie")
+    if dx:
+        s.body.reset(x=s.world.places["dock"].pos[0] + dx)
+    s.body.set_command(mode="lie", tray=tray)
+    s.run(2.5)
+    s.conveyor.spawn_box()
+    s.conveyor.set_speed(belt)
+    assert s.run(15.0, until=lambda: s.conveyor.state()["box_x"] > s.world.belt_x[1])
+    assert s.run(8.0, until=_steadily(lambda: s.conveyor.state()["box_speed"] < 0.01))
+    s.conveyor.set_speed(0.0)
+
+
+def test_lie_at_the_dock_puts_the_tray_within_2_cm_under_the_belts_end(sim):
     sim.place_robot("dock", mode="lie")
     sim.run(2.5)
-    assert sim.body.state()["tray_z"] == pytest.approx(DOCK_TRAY_HEIGHT, abs=0.02)
+    drop = sim.world.belt_top - sim.body.state()["tray_z"]
+    assert 0.005 < drop < 0.02, drop  # below the belt's end (the box can come off) but within 2 cm
+
+
+def test_box_rides_the_belt_onto_the_docked_tray_and_stays_when_standing(sim):
+    sim.place_robot("dock", mode="lie")
+    sim.body.set_command(mode="lie", tray=0.3)
+    sim.run(2.5)
     sim.conveyor.spawn_box()
     start = sim.conveyor.state()
     assert start["box_x"] < sim.world.belt_x[0] + 0.5 and not start["box_on_floor"]
@@ -249,11 +279,11 @@ def test_box_rides_the_belt_onto_the_docked_tray_and_stays_when_standing(sim):
     # it moved by friction: a belt at 0.2 m/s needs about (distance / speed)
     travelled = sim.conveyor.state()["box_x"] - start["box_x"]
     assert sim.time > 2.5 + 0.8 * travelled / 0.2
-    # handed over: on the tray and at rest (its back edge may still lean on the last roller)
+    # handed over: the tray's rollers carried it inside the rims, where it rests
     assert sim.run(8.0, until=_steadily(lambda: sim.body.box_on_tray() and sim.conveyor.state()["box_speed"] < 0.01))
     sim.conveyor.set_speed(0.0)
     sim.run(1.0)
-    assert sim.body.state()["box_on_tray"]
+    assert sim.body.state()["box_on_tray"] and not sim.conveyor.state()["box_on_belt"]
     sim.body.set_command(mode="stand")
     sim.run(3.0)
     st, box = sim.body.state(), sim.conveyor.state()
@@ -261,22 +291,53 @@ def test_box_rides_the_belt_onto_the_docked_tray_and_stays_when_standing(sim):
     assert box["box_z"] > st["tray_z"] + 0.1 and not box["box_on_floor"]
 
 
-def test_box_handover_with_the_locomotion_controller():
-    """The same handover with the robot's own firmware holding the docking posture."""
-    pytest.importorskip("services.physics.locomotion")
+@pytest.mark.parametrize("dx", [-0.03, 0.0, 0.05])
+def test_the_powered_tray_seats_the_box_flat_inside_its_rims(dx):
+    """Within a few centimetres of the docking pose, the box ends flat against the far rim."""
     s = Simulation(controller="locomotion")
-    s.place_robot("dock", mode="lie")
-    s.run(2.5)
-    assert s.body.state()["tray_z"] == pytest.approx(DOCK_TRAY_HEIGHT, abs=0.02)
-    s.conveyor.spawn_box()
-    s.conveyor.set_speed(0.25)
-    assert s.run(20.0, until=_steadily(lambda: s.body.box_on_tray() and s.conveyor.state()["box_speed"] < 0.01))
-    s.conveyor.set_speed(0.0)
-    s.body.set_command(mode="stand")
-    s.run(3.0)
-    st = s.body.state()
-    assert st["box_on_tray"] and not st["fallen"] and st["height"] > 0.34
-    assert not s.conveyor.state()["box_on_belt"]  # lifted clear of the last roller
+    try:
+        _dock_and_receive(s, tray=0.3, dx=dx)
+        rel, tilt = _box_in_tray_frame(s.world)
+        assert tilt < 2.0, tilt
+        assert rel[1] > 0.18 - BOX_HALF - 0.02, rel  # carried across to the left rim
+        assert s.body.box_on_tray() and not s.conveyor.state()["box_on_belt"]
+        # and it stays there while the robot stands, backs away from the belt, turns and walks
+        for seconds, cmd in ((2.0, dict(mode="stand")), (2.5, dict(vx=-0.2, mode="walk")),
+                             (2.5, dict(wz=0.6, mode="walk")), (3.0, dict(vx=0.3, mode="walk")),
+                             (1.0, dict(mode="stand"))):
+            s.body.set_command(**cmd)
+            s.run(seconds)
+            assert s.body.box_on_tray(), (cmd, _box_in_tray_frame(s.world))
+        assert s.body.box_on_tray() and not s.body.state()["fallen"]
+    finally:
+        s.close()
+
+
+def test_without_the_tray_rollers_the_box_stops_on_the_rim():
+    """What the powered tray is for: the belt alone leaves the box overhanging the tray's edge."""
+    s = Simulation(controller="locomotion")
+    try:
+        _dock_and_receive(s, tray=0.0)
+        rel, tilt = _box_in_tray_frame(s.world)
+        assert rel[1] < -(0.18 - BOX_HALF) - 0.02, rel
+        assert not s.body.box_on_tray()
+    finally:
+        s.close()
+
+
+def test_tray_rollers_run_only_while_lying(sim):
+    w = sim.world
+    dofs = [w.model.jnt_dofadr[w.model.actuator_trnid[a, 0]] for a in w.tray_roller_acts]
+    sim.body.set_command(mode="stand", tray=0.3)
+    sim.run(1.0)
+    assert sim.body.state()["tray"] == 0.0
+    assert np.abs(w.data.qvel[dofs]).max() < 0.5
+    sim.body.set_command(mode="lie", tray=0.3)
+    sim.run(1.0)
+    surface = -w.data.qvel[dofs] * w.tray_roller_radius
+    assert sim.body.state()["tray"] == 0.3 and np.allclose(surface, 0.3, atol=0.03), surface
+    with pytest.raises(ValueError, match="tray"):
+        sim.body.set_command(mode="lie", tray=2.0)
 
 
 def test_box_stops_when_the_belt_stops(sim):

@@ -9,7 +9,7 @@
     hips (abduction) ...... at (+-0.240, +-0.051, 0) in the trunk frame, axis x
     thigh joint ........... 0.083 m sideways of the hip, axis y; thigh 0.25 m, calf 0.25 m
     foot .................. sphere r = 0.025 m (centre 0.25 m below the knee), friction 1.2
-    joint order ........... FL, FR, RL, RR; each hip, thigh, calf
+    joint order ........... FL, FR, RL, RR; each hip, thigh, calf; then the tray rollers
       joints:     {L}_hip_joint, {L}_thigh_joint, {L}_calf_joint
       actuators:  {L}_hip_motor, {L}_thigh_motor, {L}_calf_motor  (position servos, kp 120)
       bodies:     {L}_hip, {L}_thigh, {L}_calf, {L}_foot;  sites {L}_foot_site
@@ -17,10 +17,15 @@
     standing .............. trunk centre 0.38 m, tray top 0.44 m
                             joints (hip, thigh, calf) = (0, 0.78, -1.56), feet under the hips
     lying (docking) ....... trunk centre 0.20 m, tray top 0.26 m  == DOCK_TRAY_HEIGHT
-                            (services/physics/locomotion/controller.py); rims 0.02 m above that
+                            (services/physics/locomotion/controller.py), 1.5 cm under the belt's end
                             joints (0, 1.21, -2.43)
-    tray .................. geom `tray`, top surface 0.06 m above the trunk centre,
-                            inner area 0.40 x 0.36 m, rims 0.02 m high, friction 1.0
+    tray .................. body `tray` (1.0 kg with its rollers): a powered roller top.  Six
+                            rollers r = 0.015 m (joints tray_roller_{i}, axes along the trunk's x,
+                            velocity servos tray_roller_{i}_motor) whose tops, 0.06 m above the
+                            trunk centre, are the tray surface; they carry a box sideways.
+                            Inner area 0.40 x 0.36 m; rims 0.02 m high, except the right
+                            (belt-side) one, 6 mm, which a box coming off the belt clears.
+                            Friction 1.0.  The firmware runs the rollers only while lying.
     IMU ................... site `imu`; sensors trunk_quat, trunk_gyro, trunk_acc
     foot contacts ......... touch sensors {L}_foot_touch
   Collisions: every robot geom has contype=1 conaffinity=0 (no self-collision, but it
@@ -60,6 +65,12 @@
       <default class="tray">
         <geom type="box" friction="1.0 0.02 0.001" condim="3" rgba="0.85 0.55 0.15 1"/>
       </default>
+      <default class="tray_roller">
+        <joint type="hinge" axis="1 0 0" damping="0.002" armature="0.0001" frictionloss="0.002"/>
+        <geom type="cylinder" size="0.015 0.195" quat="0.7071068 0 0.7071068 0" friction="1.0 0.02 0.001"
+              condim="3" rgba="0.72 0.73 0.76 1"/>
+        <velocity kv="0.5" forcerange="-2 2" ctrlrange="-40 40"/>
+      </default>
     </default>
   </default>
 
@@ -70,12 +81,20 @@
       <geom name="trunk" type="box" size="0.325 0.075 0.05"/>
       <site name="imu" pos="0 0 0" size="0.01"/>
       <body name="tray" pos="0 0 0.055">
-        <inertial pos="0 0 0" mass="1.0" diaginertia="0.0097 0.0133 0.023"/>
-        <geom name="tray" class="tray" size="0.21 0.19 0.005"/>
-        <geom name="tray_rim_front" class="tray" size="0.005 0.19 0.0125" pos="0.205 0 0.0125"/>
-        <geom name="tray_rim_back" class="tray" size="0.005 0.19 0.0125" pos="-0.205 0 0.0125"/>
-        <geom name="tray_rim_left" class="tray" size="0.21 0.005 0.0125" pos="0 0.185 0.0125"/>
-        <geom name="tray_rim_right" class="tray" size="0.21 0.005 0.0125" pos="0 -0.185 0.0125"/>
+        <!-- a powered roller top: six rollers across the robot (axes along x) carry a box
+             sideways; their tops are the tray surface, 0.06 m above the trunk centre -->
+        <inertial pos="0 0 0" mass="0.7" diaginertia="0.0068 0.0093 0.016"/>
+        <geom name="tray" class="tray" size="0.21 0.19 0.003" pos="0 0 -0.008"/>
+        <geom name="tray_rim_front" class="tray" size="0.005 0.19 0.015" pos="0.205 0 0.01"/>
+        <geom name="tray_rim_back" class="tray" size="0.005 0.19 0.015" pos="-0.205 0 0.01"/>
+        <geom name="tray_rim_left" class="tray" size="0.21 0.005 0.015" pos="0 0.185 0.01"/>
+        <geom name="tray_rim_right" class="tray" size="0.21 0.005 0.008" pos="0 -0.185 0.003" friction="0.2 0.02 0.001" priority="1"/>
+        <body name="tray_roller_0" pos="0 -0.15 -0.010" childclass="tray_roller"><inertial pos="0 0 0" mass="0.05" diaginertia="0.000006 0.00064 0.00064"/><joint name="tray_roller_0"/><geom name="tray_roller_0"/></body>
+        <body name="tray_roller_1" pos="0 -0.09 -0.010" childclass="tray_roller"><inertial pos="0 0 0" mass="0.05" diaginertia="0.000006 0.00064 0.00064"/><joint name="tray_roller_1"/><geom name="tray_roller_1"/></body>
+        <body name="tray_roller_2" pos="0 -0.03 -0.010" childclass="tray_roller"><inertial pos="0 0 0" mass="0.05" diaginertia="0.000006 0.00064 0.00064"/><joint name="tray_roller_2"/><geom name="tray_roller_2"/></body>
+        <body name="tray_roller_3" pos="0 0.03 -0.010" childclass="tray_roller"><inertial pos="0 0 0" mass="0.05" diaginertia="0.000006 0.00064 0.00064"/><joint name="tray_roller_3"/><geom name="tray_roller_3"/></body>
+        <body name="tray_roller_4" pos="0 0.09 -0.010" childclass="tray_roller"><inertial pos="0 0 0" mass="0.05" diaginertia="0.000006 0.00064 0.00064"/><joint name="tray_roller_4"/><geom name="tray_roller_4"/></body>
+        <body name="tray_roller_5" pos="0 0.15 -0.010" childclass="tray_roller"><inertial pos="0 0 0" mass="0.05" diaginertia="0.000006 0.00064 0.00064"/><joint name="tray_roller_5"/><geom name="tray_roller_5"/></body>
       </body>
       <body name="FL_hip" pos="0.240 0.051 0">
         <inertial pos="0 0.020 0" mass="1.5" diaginertia="0.0025 0.0035 0.003"/>
@@ -169,6 +188,12 @@
     <position name="RR_hip_motor" joint="RR_hip_joint" class="hip"/>
     <position name="RR_thigh_motor" joint="RR_thigh_joint" class="thigh"/>
     <position name="RR_calf_motor" joint="RR_calf_joint" class="calf"/>
+    <velocity name="tray_roller_0_motor" joint="tray_roller_0" class="tray_roller"/>
+    <velocity name="tray_roller_1_motor" joint="tray_roller_1" class="tray_roller"/>
+    <velocity name="tray_roller_2_motor" joint="tray_roller_2" class="tray_roller"/>
+    <velocity name="tray_roller_3_motor" joint="tray_roller_3" class="tray_roller"/>
+    <velocity name="tray_roller_4_motor" joint="tray_roller_4" class="tray_roller"/>
+    <velocity name="tray_roller_5_motor" joint="tray_roller_5" class="tray_roller"/>
   </actuator>
 
   <sensor>

@@ -27,9 +27,10 @@
     second floor ....... mezzanine top z = 0.66 m, x in [-5.0, 2.5], y in [2.0, 5.0],
                          railed (0.5 m, 0.08 m thick) on its open edges except at the head of the stairs
     conveyor ........... 20 rollers r = 0.03 m at 0.1 m pitch along y = -4.5, flow +x,
-                         x in [-1.56, 0.4], belt top z = 0.295 m
-                         = DOCK_TRAY_HEIGHT (0.26, services/physics/locomotion) + 0.035 clearance over the
-                         tray's 0.02 m rims; world.py checks this and re-aligns the belt if the constant moves.
+                         x in [-1.56, 0.4], belt top z = 0.275 m
+                         = DOCK_TRAY_HEIGHT (0.26, services/physics/locomotion) + 0.015: the box leaves
+                         the belt 1.5 cm above the docked robot's powered roller tray and clears its 6 mm
+                         belt-side rim; world.py checks this and re-aligns the belt if the constant moves.
     sites (robot places are on the floor surface; their z axis is up, x axis = robot heading)
       robot_start .. (-3.0, -1.5, 0)  heading +x
       first_goal ... (0.64, -3.6, 0)  heading -y, 0.9 m in front of the dock
@@ -117,14 +118,14 @@
     <geom name="rail_stairs_east_5" class="rail" type="box" pos="2.44 1.84 0.525" size="0.04 0.16 0.525"/>
 
     <!-- conveyor: static frame (group 0) and driven rollers (group 1) -->
-    <body name="belt" pos="0 -4.5 0">
+    <body name="belt" pos="0 -4.5 -0.02">
       <geom name="belt_bed" class="frame" type="box" pos="-0.58 0 0.215" size="0.98 0.21 0.01"/>
       <geom name="belt_rail_south" class="frame" type="box" pos="-0.58 -0.23 0.2275" size="0.98 0.02 0.0625"/>
       <geom name="belt_rail_north" class="frame" type="box" pos="-0.58 0.23 0.2275" size="0.98 0.02 0.0625"/>
-      <geom name="belt_leg_00" class="frame" type="box" pos="-1.5 -0.23 0.0825" size="0.025 0.02 0.0825"/>
-      <geom name="belt_leg_01" class="frame" type="box" pos="-1.5 0.23 0.0825" size="0.025 0.02 0.0825"/>
-      <geom name="belt_leg_10" class="frame" type="box" pos="0.34 -0.23 0.0825" size="0.025 0.02 0.0825"/>
-      <geom name="belt_leg_11" class="frame" type="box" pos="0.34 0.23 0.0825" size="0.025 0.02 0.0825"/>
+      <geom name="belt_leg_00" class="frame" type="box" pos="-1.5 -0.23 0.0925" size="0.025 0.02 0.0725"/>
+      <geom name="belt_leg_01" class="frame" type="box" pos="-1.5 0.23 0.0925" size="0.025 0.02 0.0725"/>
+      <geom name="belt_leg_10" class="frame" type="box" pos="0.34 -0.23 0.0925" size="0.025 0.02 0.0725"/>
+      <geom name="belt_leg_11" class="frame" type="box" pos="0.34 0.23 0.0925" size="0.025 0.02 0.0725"/>
       <body name="roller_00" pos="-1.53 0 0.265" childclass="roller"><joint name="roller_00"/><geom name="roller_00" quat="0.7071068 0.7071068 0 0"/></body>
       <body name="roller_01" pos="-1.43 0 0.265" childclass="roller"><joint name="roller_01"/><geom name="roller_01" quat="0.7071068 0.7071068 0 0"/></body>
       <body name="roller_02" pos="-1.33 0 0.265" childclass="roller"><joint name="roller_02"/><geom name="roller_02" quat="0.7071068 0.7071068 0 0"/></body>
@@ -152,8 +153,8 @@
     <site name="first_goal" pos="0.64 -3.6 0" euler="0 0 -1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <site name="dock" pos="0.64 -4.5 0" euler="0 0 -1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <site name="second_goal" pos="-2 3.5 0.66" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
-    <site name="box_spawn" pos="-1.31 -4.5 0.446" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
-    <site name="belt_end" pos="0.4 -4.5 0.295" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
+    <site name="box_spawn" pos="-1.31 -4.5 0.426" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
+    <site name="belt_end" pos="0.4 -4.5 0.275" euler="0 0 0" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <site name="stairs_foot" pos="1.8 -0.2 0" euler="0 0 1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <site name="stairs_head" pos="1.8 2.6 0.66" euler="0 0 1.5708" size="0.05" rgba="1 0.2 0.2 0.6"/>
     <geom name="marker_start" class="marker" pos="-3 -1.5 0.0005" rgba="0.25 0.5 0.9 0.55"/>

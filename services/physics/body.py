@@ -31,6 +31,7 @@ MODES = ("walk", "stand", "lie")
 LEGS = ("FL", "FR", "RL", "RR")
 JOINTS = ("hip", "thigh", "calf")
 TRAY_INNER = (0.20, 0.18)  # m, half extents of the tray's inner area (quadruped.xml)
+TRAY_MAX_SPEED = 0.5  # m/s, surface speed limit of the tray's rollers (either direction)
 
 try:
     from .world import DOCK_TRAY_HEIGHT
@@ -41,17 +42,21 @@ LIE_HEIGHT = DOCK_TRAY_HEIGHT - TRAY_ABOVE_TRUNK
 
 @dataclass(frozen=True)
 class Command:
-    """What the body is told to do: velocities in the heading frame, trunk height, mode."""
+    """What the body is told to do: velocities in the heading frame, trunk height, mode,
+    and the surface speed of the tray's rollers (+ carries toward the robot's left)."""
 
     vx: float = 0.0
     vy: float = 0.0
     wz: float = 0.0
     height: float | None = None
     mode: str = "stand"
+    tray: float = 0.0
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if not math.isfinite(self.tray) or abs(self.tray) > TRAY_MAX_SPEED:
+            raise ValueError(f"tray must be finite and within +-{TRAY_MAX_SPEED} m/s, got {self.tray!r}")
 
 
 def euler(rot: np.ndarray) -> tuple[float, float, float]:
@@ -172,21 +177,51 @@ class RobotBody:
         self.world = world
         self.ctl, self._cmd_type, self.controller = _make_controller(world, controller)
         self.command = Command()
+        self._tray_done = False
+        self.tray_speed = 0.0  # m/s, the tray rollers' surface speed applied at the last step
         m = world.model
         root = m.joint(world.prefix + "root").id
         self.root_v = int(m.jnt_dofadr[root])
         self.second_floor_z = world.places["second_goal"].pos[2]
 
     def set_command(self, vx: float = 0.0, vy: float = 0.0, wz: float = 0.0,
-                    height: float | None = None, mode: str = "stand") -> None:
-        cmd = Command(float(vx), float(vy), float(wz), None if height is None else float(height), mode)
+                    height: float | None = None, mode: str = "stand", tray: float = 0.0) -> None:
+        cmd = Command(float(vx), float(vy), float(wz), None if height is None else float(height), mode, float(tray))
+        if (cmd.mode, cmd.tray) != (self.command.mode, self.command.tray):
+            self._tray_done = False
         if self.controller == "locomotion":
             self.ctl.set_command(self._cmd_type(cmd.vx, cmd.vy, cmd.wz, cmd.height, cmd.mode))
         else:
             self.ctl.set_command(cmd)
         self.command = cmd
 
+    def _tray_in_effect(self) -> float:
+        """The tray rollers' surface speed to apply now.  They run only while lying (docked), so a
+        box cannot be rolled off a standing or walking robot, and stop once the box reaches
+        the far rim (the end-of-travel sensor of a powered roller top), so they do not
+        scrub under a box that has arrived."""
+        tray = self.command.tray
+        if self.command.mode != "lie" or tray == 0.0:
+            return 0.0
+        rel = self._box_in_tray()
+        if rel is None or not (0.8 * BOX_HALF < rel[2] < 1.3 * BOX_HALF and abs(rel[0]) < TRAY_INNER[0]):
+            self._tray_done = False
+            return tray
+        short = TRAY_INNER[1] - BOX_HALF - math.copysign(1.0, tray) * rel[1]  # m still to go to the far rim
+        # stop within 5 mm of the rim; start again only if the box rebounds more than 1.5 cm
+        # (hysteresis: no stop-start chatter at the rim)
+        self._tray_done = short < 0.005 or (self._tray_done and short < 0.015)
+        return 0.0 if self._tray_done else tray
+
+    def _drive_tray(self) -> None:
+        w = self.world
+        if len(w.tray_roller_acts):
+            self.tray_speed = self._tray_in_effect()
+            # roller axes point along the trunk's x: a negative spin carries toward +y (left)
+            w.data.ctrl[w.tray_roller_acts] = -self.tray_speed / w.tray_roller_radius
+
     def step(self) -> None:
+        self._drive_tray()
         try:
             self.ctl.step()
         except Exception:
@@ -221,15 +256,24 @@ class RobotBody:
         w = self.world
         return w.data.xpos[w.trunk].copy(), w.data.xmat[w.trunk].reshape(3, 3).copy()
 
-    def box_on_tray(self) -> bool:
+    def _box_in_tray(self) -> np.ndarray | None:
+        """The box centre in the tray's frame (None without a box)."""
         w = self.world
         if not w.has_box:
-            return False
-        tray_pos = w.data.xpos[w.tray_body]
+            return None
         tray_rot = w.data.xmat[w.tray_body].reshape(3, 3)
-        rel = tray_rot.T @ (w.data.xpos[w.box_body] - tray_pos)
-        return bool(abs(rel[0]) < TRAY_INNER[0] + 0.01 and abs(rel[1]) < TRAY_INNER[1] + 0.01
-                    and 0.6 * BOX_HALF < rel[2] < 1.6 * BOX_HALF)
+        return tray_rot.T @ (w.data.xpos[w.box_body] - w.data.xpos[w.tray_body])
+
+    def box_on_tray(self) -> bool:
+        """The box lies on the tray, inside its rims, in the tray's frame."""
+        rel = self._box_in_tray()
+        if rel is None:
+            return False
+        # inside the rims (a box half on a rim or overhanging the edge is not carried safely)
+        # and resting on the rollers, not lifted or tipped
+        slack = 0.015
+        return bool(abs(rel[0]) < TRAY_INNER[0] - BOX_HALF + slack and abs(rel[1]) < TRAY_INNER[1] - BOX_HALF + slack
+                    and 0.8 * BOX_HALF < rel[2] < 1.3 * BOX_HALF)
 
     def state(self) -> dict:
         w = self.world
@@ -251,6 +295,7 @@ class RobotBody:
             "tray_z": float(pos[2] + rot[2, 2] * TRAY_ABOVE_TRUNK),
             "fallen": bool(fallen),
             "mode": self.command.mode,
+            "tray": self.tray_speed,
             "box_on_tray": self.box_on_tray(),
             "floor": floor_of(geom, ground, self.second_floor_z),
             "controller": self.controller,

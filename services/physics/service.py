@@ -178,7 +178,7 @@ class PhysicsService:
         if body is not None:
             cmd = body[0]
             try:
-                sim.body.set_command(cmd.vx, cmd.vy, cmd.wz, cmd.height, cmd.mode)
+                sim.body.set_command(cmd.vx, cmd.vy, cmd.wz, cmd.height, cmd.mode, cmd.tray)
                 self._cmd_sim_time = sim.time
                 self._walking = cmd.mode == "walk" and (cmd.vx or cmd.vy or cmd.wz)
             except Exception as err:  # the controller may refuse what the schema allowed
@@ -186,7 +186,7 @@ class PhysicsService:
         elif self._walking and self.cmd_timeout > 0 and sim.time - self._cmd_sim_time > self.cmd_timeout:
             log.info("body command lease expired after %.1f s: stopping", self.cmd_timeout)
             c = sim.body.command
-            sim.body.set_command(0.0, 0.0, 0.0, c.height, c.mode)
+            sim.body.set_command(0.0, 0.0, 0.0, c.height, c.mode, c.tray)
             self._walking = False
         if belt is not None:
             try:

@@ -25,8 +25,9 @@ try:  # the locomotion controller owns the docking posture; fall back to its doc
 except Exception:  # pragma: no cover - only while the controller is absent or broken
     DOCK_TRAY_HEIGHT = 0.26
 
-#: belt top above the docked tray's top: clears the tray's 0.02 m rims by 0.015 m
-BELT_CLEARANCE = 0.035
+#: belt top above the docked tray's top (within the 2 cm a handover allows): the box clears the
+#: tray's 6 mm belt-side rim by 9 mm, and the tray's powered rollers carry it on
+BELT_CLEARANCE = 0.015
 BELT_TOP = DOCK_TRAY_HEIGHT + BELT_CLEARANCE
 
 BOX_HALF = 0.15  # m, half the 0.3 m cube
@@ -164,7 +165,12 @@ class World:
         if self.has_robot:
             self.trunk = m.body(self.prefix + "trunk").id
             self.tray_body = m.body(self.prefix + "tray").id
-            self.tray_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] == self.tray_body], dtype=int)
+            tray_bodies = [b for b in range(m.nbody) if b == self.tray_body or m.body_parentid[b] == self.tray_body]
+            self.tray_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in tray_bodies], dtype=int)
+            self.tray_roller_acts = np.array([a for a in range(m.nu) if m.actuator(a).name.startswith(
+                self.prefix + "tray_roller_")], dtype=int)
+            self.tray_roller_radius = (float(m.geom(self.prefix + "tray_roller_0").size[0])
+                                       if len(self.tray_roller_acts) else 0.0)
             self.robot_geoms = np.array([g for g in range(m.ngeom) if m.geom_group[g] == GROUP_ROBOT], dtype=int)
 
     @property

@@ -29,6 +29,7 @@ log = logging.getLogger("overseer.robot.body")
 
 #: limits every adapter clamps to (the physics BodyCommand schema; a real robot's are similar)
 MAX_VX, MAX_VY, MAX_WZ = 1.0, 0.5, 1.5
+MAX_TRAY = 0.5  # m/s, tray roller surface speed
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,8 @@ class Body:
 
     #: the body can lower and raise its trunk on command (docking, standing up with the box)
     has_posture: bool = True
+    #: the body has a powered tray that carries a box across its back (`lie(tray=...)`)
+    has_tray: bool = False
     #: the body can be stood up again by software after a fall (`recover`)
     can_recover: bool = False
     kind: str = "body"
@@ -111,21 +114,25 @@ class Body:
         """Zero velocity, posture kept (a lying robot stays down, a standing one stands)."""
         r = self._reading
         lying = r.mode == "lie" if (r is not None and r.mode is not None) else self.posture == "lie"
-        self._send(0.0, 0.0, 0.0, None, "lie" if lying else "stand")
+        self._send(0.0, 0.0, 0.0, None, "lie" if lying else "stand", 0.0)
 
     def stand(self, height: float | None = None) -> None:
         self.posture = "stand"
         self._send(0.0, 0.0, 0.0, height, "stand")
 
-    def lie(self) -> None:
+    def lie(self, tray: float = 0.0) -> None:
+        """Lower the trunk to the docking posture; with a powered tray, run its rollers at
+        `tray` m/s (+ toward the robot's left) to take a box on.  They keep running while
+        the body stays down and stop when it stands or is stopped."""
         self.posture = "lie"
-        self._send(0.0, 0.0, 0.0, None, "lie")
+        self._send(0.0, 0.0, 0.0, None, "lie", clamp(tray, MAX_TRAY) if self.has_tray else 0.0)
 
     def recover(self, site: str | None = None) -> tuple[bool, str]:
         """Stand a fallen body up again; (ok, what happened)."""
         return False, f"the {self.kind} body cannot be stood up by software: an operator must do it, then `overseer ack`"
 
-    def _send(self, vx: float, vy: float, wz: float, height: float | None, mode: str) -> None:
+    def _send(self, vx: float, vy: float, wz: float, height: float | None, mode: str,
+              tray: float = 0.0) -> None:
         raise NotImplementedError
 
     def start(self) -> None:
@@ -168,11 +175,11 @@ class SimBody(Body):
                               box_on_tray=s.box_on_tray, floor=s.floor, mode=s.mode,
                               received=time.monotonic()))
 
-    def _send(self, vx, vy, wz, height, mode) -> None:
+    def _send(self, vx, vy, wz, height, mode, tray=0.0) -> None:
         if height is not None:
             height = min(0.42, max(0.28, float(height)))
         try:
-            self._pub.put(BodyCommand(vx=vx, vy=vy, wz=wz, height=height, mode=mode).encode())
+            self._pub.put(BodyCommand(vx=vx, vy=vy, wz=wz, height=height, mode=mode, tray=tray).encode())
         except Exception as exc:
             log.warning("body command not sent: %s", exc)
 

@@ -223,7 +223,7 @@ class Ros2Body(Body):
         self._got(BodyReading(t=t, x=p.x, y=p.y, z=p.z, yaw=yaw, roll=roll, pitch=pitch, vx=tw.linear.x,
                               vy=tw.linear.y, wz=tw.angular.z, fallen=fallen, received=time.monotonic()))
 
-    def _send(self, vx, vy, wz, height, mode) -> None:
+    def _send(self, vx, vy, wz, height, mode, tray=0.0) -> None:
         if mode != "walk" and (height is not None or mode == "lie") and not self._warned_posture:
             log.warning("ROS 2 body: posture '%s' cannot be sent as a Twist; the robot only stops", mode)
             self._warned_posture = True

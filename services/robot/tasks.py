@@ -51,6 +51,7 @@ class RobotConfig:
     speed: float = 0.4
     stair_speed: float = 0.25
     dock_speed: float = 0.12
+    tray_speed: float = 0.3  # m/s: the powered tray's rollers while docked, away from the belt
     stuck_s: float = 12.0
     plan_budget: float = 1.0
     plan_attempts: int = 3
@@ -412,6 +413,16 @@ def recall_goal(ctx: Context, event: int) -> tuple[float, float, float | None] |
     return None
 
 
+def tray_direction(places: dict[str, Place]) -> float:
+    """+1 if the belt's end is on the docked robot's right (the tray carries the box to the
+    left, away from the belt), -1 if on its left; +1 when the cell names no belt end."""
+    d, end = places["dock"], places.get("belt_end")
+    if end is None:
+        return 1.0
+    left = -(end.x - d.x) * math.sin(d.yaw) + (end.y - d.y) * math.cos(d.yaw)
+    return 1.0 if left <= 0 else -1.0
+
+
 class Dock(RobotBehaviour):
     """Slow approach to the docking pose, then lower the body; want 5.  Fall/no progress → 0.
 
@@ -429,6 +440,7 @@ class Dock(RobotBehaviour):
     def on_enter(self, ctx: Context, resumed: bool) -> None:
         d = self.kit.places["dock"]
         self.dock = (d.x, d.y, d.yaw)
+        self.tray = tray_direction(self.kit.places) * self.kit.config.tray_speed
         self.target = (d.x + self.lead * math.cos(d.yaw), d.y + self.lead * math.sin(d.yaw))
         self._approach(ctx)
         r = self.body.reading
@@ -465,7 +477,7 @@ class Dock(RobotBehaviour):
             close = math.hypot(ex, ey) < 0.06 and abs(eyaw) < 0.08
             if cmd.done or (close and now - self.t0 > 0.5 * self.timeout_s):
                 if self.body.has_posture:
-                    self.body.lie()  # lower at once: stopping first would let the gait drift
+                    self.body.lie(self.tray)  # lower at once: stopping first would let the gait drift
                     self.phase = "lower"
                 else:
                     self.body.stop()
@@ -484,7 +496,7 @@ class Dock(RobotBehaviour):
                 return 5, {"why": "in the docking pose (this body cannot lower itself)", **_pose(r)}
             ctx.say("docking: coming to rest in the pose")
             return None
-        self.body.lie()
+        self.body.lie(self.tray)
         ctx.say("docking: lowering the body under the belt's end")
         low = r.height is not None and r.height < LYING and at_rest(r)
         if not self.low.update(low, now):

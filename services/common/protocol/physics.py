@@ -37,6 +37,9 @@ class BodyCommand(Message):
     wz: float = Field(0.0, allow_inf_nan=False, ge=-1.5, le=1.5, description="yaw rate, rad/s")
     height: Optional[float] = Field(None, allow_inf_nan=False, ge=0.28, le=0.42, description="trunk height above ground, m; None = default")
     mode: Mode = "stand"
+    tray: float = Field(0.0, allow_inf_nan=False, ge=-0.5, le=0.5,
+                        description="surface speed of the tray's powered rollers, m/s (+ carries toward the "
+                                    "robot's left); they run only while lying (docked)")
 
 
 class BodyState(Message):
@@ -58,6 +61,7 @@ class BodyState(Message):
     tray_z: float = Field(description="tray top height (world z), m")
     fallen: bool
     mode: Mode
+    tray: float = Field(0.0, description="tray roller speed in effect, m/s (0 unless lying)")
     box_on_tray: bool
     floor: Floor
     controller: str = Field(description="'locomotion' (the walking firmware) or 'pd' (stand/lie only)")
