@@ -42,30 +42,11 @@ def _run_des(n):
     return time.perf_counter() - t, sup.n_states, sup.n_transitions
 
 
-def _to_faudes(faudes, a, system):
-    g = faudes.System() if system else faudes.Generator()
-    idx = {}
-    for e in a.alphabet:
-        if system:
-            ins = g.InsControllableEvent if e in a.controllable else g.InsUncontrollableEvent
-            idx[e] = ins(f"e{e}")
-        else:
-            idx[e] = g.InsEvent(f"e{e}")
-    for s in range(a.n_states):
-        g.InsState(s + 1)
-    g.SetInitState(a.initial + 1)
-    for s in a.marked.tolist():
-        g.SetMarkedState(s + 1)
-    st = g.SetTransition
-    for s, e, d in a.transitions.tolist():
-        st(s + 1, idx[e], d + 1)
-    return g
-
-
 def _run_faudes(n):
     import faudes
+    from des.oracles import to_faudes
     plant, spec = _problem(n)
-    g, e = _to_faudes(faudes, plant, True), _to_faudes(faudes, spec, False)
+    g, e = to_faudes(plant), to_faudes(spec, system=False)
     result = faudes.Generator()
     t = time.perf_counter()
     faudes.SupCon(g, e, result)

@@ -7,6 +7,7 @@ import pytest
 
 import des
 from des.examples import transfer_line, transfer_line_problem
+from des.oracles import to_faudes
 
 
 def rows(a: des.Automaton) -> list[tuple[int, int, int]]:
@@ -315,25 +316,6 @@ def test_paper_figures():
 
 
 # --------------------------------------------------------------------- references
-def to_faudes(faudes, a: des.Automaton, system: bool):
-    g = faudes.System() if system else faudes.Generator()
-    idx = {}
-    for e in a.alphabet:
-        if system:
-            idx[e] = (g.InsControllableEvent if e in a.controllable
-                      else g.InsUncontrollableEvent)(f"e{e}")
-        else:
-            idx[e] = g.InsEvent(f"e{e}")
-    for s in range(a.n_states):
-        g.InsState(s + 1)
-    g.SetInitState(a.initial + 1)
-    for s in a.marked.tolist():
-        g.SetMarkedState(s + 1)
-    for s, e, d in a.transitions.tolist():
-        g.SetTransition(s + 1, idx[e], d + 1)
-    return g
-
-
 @pytest.mark.parametrize("n", [3, 4, 5])
 def test_transfer_line_agrees_with_libfaudes_and_tct(n, tmp_path, monkeypatch):
     faudes = pytest.importorskip("faudes")
@@ -342,7 +324,7 @@ def test_transfer_line_agrees_with_libfaudes_and_tct(n, tmp_path, monkeypatch):
     assert plant.n_states == 3 ** n
     sup = des.supcon(plant, spec)
     result = faudes.Generator()
-    faudes.SupCon(to_faudes(faudes, plant, True), to_faudes(faudes, spec, False), result)
+    faudes.SupCon(to_faudes(plant), to_faudes(spec, system=False), result)
     assert (sup.n_states, sup.n_transitions) == (result.Size(), result.TransRelSize())
     assert sup.n_states == 3 * 4 ** (n - 1)
     monkeypatch.chdir(tmp_path)

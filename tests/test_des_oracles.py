@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import des
+from des.oracles import to_faudes
 
 faudes = pytest.importorskip("faudes")
 pitct = pytest.importorskip("pitct")
@@ -107,22 +108,6 @@ def test_language_check_can_fail():
 
 
 # ------------------------------------------------------------------ libFAUDES
-def to_faudes(a: des.Automaton, alphabet=None) -> "faudes.System":
-    g = faudes.System()
-    for e in sorted(set(a.alphabet) | set(alphabet or ())):
-        g.InsEvent(f"e{e}")
-        if e % 2 == 1:
-            g.SetControllable(f"e{e}")
-    idx = [g.InsState() for _ in range(a.n_states)]
-    if a.n_states:
-        g.SetInitState(idx[a.initial])
-    for s in a.marked:
-        g.SetMarkedState(idx[int(s)])
-    for s, e, d in a.transition_list():
-        g.SetTransition(idx[s], g.EventIndex(f"e{e}"), idx[d])
-    return g
-
-
 def from_faudes(g) -> des.Automaton:
     lists = g.ToLists()
     states, delta, init, marked = lists[0], lists[-3], lists[-2], lists[-1]
@@ -214,7 +199,7 @@ def test_trim(tct, a):
 def test_supcon(tct, plant, spec):
     ours = des.supcon(plant, spec)
     union = set(plant.alphabet) | set(spec.alphabet)
-    theirs_f = faudes_op(faudes.SupCon, to_faudes(plant, union), to_faudes(spec, union))
+    theirs_f = faudes_op(faudes.SupCon, to_faudes(plant, alphabet=union), to_faudes(spec, alphabet=union))
     assert_same_languages(ours, theirs_f, "SUPCON vs faudes.SupCon")
     pitct.supcon("SUP", to_tct("G", plant), to_tct("E", spec))
     theirs = from_tct("SUP")
@@ -230,7 +215,7 @@ def test_supcon(tct, plant, spec):
 def test_is_controllable_and_nonconflict(plant, spec):
     k = des.meet(plant, spec)  # a sublanguage of L(G)
     union = set(plant.alphabet) | set(spec.alphabet)
-    fk, fg = to_faudes(k, union), to_faudes(plant, union)
+    fk, fg = to_faudes(k, alphabet=union), to_faudes(plant, alphabet=union)
     assert bool(des.is_controllable(plant, k)) == faudes.IsControllable(fg, fk)
     prod = faudes.Generator()
     faudes.Product(to_faudes(plant), to_faudes(spec), prod)
