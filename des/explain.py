@@ -36,6 +36,7 @@ from typing import Mapping
 
 import numpy as np
 
+from des._engine import bfs_mask
 from des.automaton import Automaton
 
 __all__ = ["Step", "Explanation", "Explainer", "blocking_string"]
@@ -421,23 +422,9 @@ def _csr(n: int, src: np.ndarray, dst: np.ndarray, labels: np.ndarray | None = N
 
 
 def _closure(adj, seeds: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
-    """Nodes reachable from the `seeds` mask along `adj` (staying in `allowed`)."""
-    ptr, nbr = adj[0], adj[1]
-    seen = seeds.copy()
-    frontier = np.flatnonzero(seen)
-    while frontier.size:
-        starts, ends = ptr[frontier], ptr[frontier + 1]
-        lens = ends - starts
-        if not lens.sum():
-            break
-        idx = np.repeat(starts - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
-        cand = np.unique(nbr[idx])
-        cand = cand[~seen[cand]]
-        if allowed is not None:
-            cand = cand[allowed[cand]]
-        seen[cand] = True
-        frontier = cand
-    return seen
+    """Nodes reachable from the `seeds` mask along `adj` (staying in `allowed`; the
+    seeds themselves are kept)."""
+    return bfs_mask(adj[0], adj[1], np.flatnonzero(seeds), allowed, keep_sources=True)
 
 
 def _blocking(n: int, init: int, succ: list[dict[int, int]], marked: list[bool]):
