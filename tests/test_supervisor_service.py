@@ -13,6 +13,7 @@ import time
 from collections import deque
 
 import msgpack
+import zenoh
 import pytest
 
 from des.model import load_cell
@@ -214,14 +215,19 @@ def test_request_out_of_turn_is_denied_with_reason(cell):
 
 
 def test_state_is_published_after_each_commit_and_log_per_event(cell):
-    states, logs = [], []
+    states, logs, qos = [], [], set()
     got = threading.Event()
     s = cell._cli_session
-    sub_state = s.declare_subscriber(keys.supervisor_state(cell.name),
-                                     lambda smp: states.append(SupervisorState.decode(smp.payload)))
+
+    def on_state(smp):
+        states.append(SupervisorState.decode(smp.payload))
+        qos.add(("state", str(smp.congestion_control)))
+
+    sub_state = s.declare_subscriber(keys.supervisor_state(cell.name), on_state)
 
     def on_log(smp):
         logs.append(LogEntry.decode(smp.payload))
+        qos.add(("log", str(smp.congestion_control)))
         if len(logs) == 3:
             got.set()
 
@@ -238,6 +244,10 @@ def test_state_is_published_after_each_commit_and_log_per_event(cell):
     assert [e.event for e in logs] == [1, 3, 5] and [e.supervisor_seq for e in logs] == [1, 2, 3]
     assert states and states[-1].state == 4 and states[-1].seq == 3
     assert states[-1].enabled["conveyor"] == [19]
+    # under congestion the router and the supervisor wait rather than drop (Zenoh's default for
+    # publications is DROP: log entries went missing under heavy load before this was set)
+    block = str(zenoh.CongestionControl.BLOCK)
+    assert qos == {("state", block), ("log", block)}
 
 
 def test_log_query_since(cell):
