@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -23,39 +21,9 @@ from services.common.protocol.machine import MachineStatus
 from services.common.protocol.physics import (BodyCommand, BodyState, ConveyorCommand, ConveyorState, FaultRequest,
                                               ResetRobotRequest, SpawnBoxRequest)
 from services.supervisor.client import SupervisorClient, SupervisorUnreachable
+from tests.services_helpers import REPO, Proc, run_cli, wait_alive, wait_until  # noqa: F401 (REPO: test_ros2_body)
 
-REPO = Path(__file__).resolve().parents[1]
 RATE = os.environ.get("OVERSEER_TEST_PHYSICS_RATE", "5")  # N x real time (max may starve the machines)
-
-
-class Proc:
-    """A service subprocess with its output in a log file."""
-
-    def __init__(self, name: str, argv: list[str], logdir: Path):
-        self.name = name
-        self.log_path = logdir / f"{name}.log"
-        self._log = open(self.log_path, "a", encoding="utf-8")
-        self.proc = subprocess.Popen([sys.executable, "-m", "services.cli", *argv], cwd=REPO, stdout=self._log,
-                                     stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-    def output(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def stop(self, timeout: float = 10.0) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
 
 
 class Cell:
@@ -88,19 +56,8 @@ class Cell:
     def start(self, name: str, argv: list[str], alive: str | None = None, timeout: float = 60.0) -> Proc:
         p = Proc(name, [*argv, "--connect", self.router.endpoint], self.logdir)
         self.procs[name] = p
-        self.wait_alive(alive or name, p, timeout)
+        wait_alive(self.session, self.cell, alive or name, p, timeout)
         return p
-
-    def wait_alive(self, service: str, p: Proc, timeout: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout
-        key = keys.alive(self.cell, service)
-        while time.monotonic() < deadline:
-            if p.proc.poll() is not None:
-                raise RuntimeError(f"{p.name} exited with {p.proc.returncode}:\n{p.output()}")
-            if list(self.session.liveliness().get(key, timeout=1.0)):
-                return
-            time.sleep(0.1)
-        raise TimeoutError(f"{p.name} not alive after {timeout} s:\n{p.output()}")
 
     def supervisor(self, journal: Path) -> Proc:
         self.journal = journal
@@ -158,12 +115,7 @@ class Cell:
                 p.stop()
 
     def wait(self, pred, timeout: float, every: float = 0.1) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if pred():
-                return True
-            time.sleep(every)
-        return bool(pred())
+        return wait_until(pred, timeout, every)
 
     def wait_events(self, events: list[int], timeout: float) -> bool:
         return self.wait(lambda: self.events()[:len(events)] == events or len(self.events()) > len(events), timeout,
@@ -188,11 +140,6 @@ def cell(router, tmp_path):
             yield c
         finally:
             c.close()
-
-
-def run_cli(router, *argv) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", *argv, "--cell", "paper", "--connect",
-                           router.endpoint], cwd=REPO, capture_output=True, text=True, timeout=60)
 
 
 @pytest.fixture(scope="module")
@@ -236,7 +183,7 @@ def lie_at_dock_with_box_on_the_belt(c: Cell) -> None:
     place_robot(c, "dock")
     pub = c.session.declare_publisher(keys.body_cmd(c.cell, "robot"))
     try:
-        ok = c.wait(lambda: pub.put(BodyCommand(mode="lie").encode()) or
+        ok = c.wait(lambda: pub.put(BodyCommand(mode="lie", tray=0.3).encode()) or
                     (c.body.height < 0.23 and c.body.mode == "lie" and not c.body.fallen), 20, every=0.05)
     finally:
         pub.undeclare()
@@ -252,7 +199,7 @@ def test_the_first_task_walks_to_the_conveyor_and_docks(scene, module_router):
     place_robot(c, "robot_start")
     c.robot("first")
     c.robot("second")
-    out = run_cli(module_router, "deliver")
+    out = run_cli("deliver", "--cell", "paper", "--connect", module_router.endpoint)
     assert out.returncode == 0, out.stderr
     assert "delivery started" in out.stdout
     assert c.wait_events([1, 3, 5], 120), c.logs()
@@ -266,7 +213,7 @@ def test_the_first_task_walks_to_the_conveyor_and_docks(scene, module_router):
     assert math.hypot(arrived.data["x"] - 0.64, arrived.data["y"] + 3.6) < 0.15  # at the first goal
     assert c.wait(lambda: c.status["first_task"].state_name == "Idle", 5)
     # the cell is mid-delivery now (state 4): a second delivery is refused with the reason
-    out = run_cli(module_router, "deliver")
+    out = run_cli("deliver", "--cell", "paper", "--connect", module_router.endpoint)
     assert out.returncode == 1 and "not in a state to start a delivery" in out.stderr, out.stderr
     assert c.events() == [1, 3, 5] and c.client.state().state == 4
 

@@ -146,6 +146,7 @@ class SimBody(Body):
     """The physics service's robot: BodyCommand on `body/{robot}/cmd`, BodyState from `body/{robot}/state`."""
 
     has_posture = True
+    has_tray = True
     can_recover = True
     kind = "sim"
 
