@@ -8,58 +8,17 @@ machines would) to the supervisor, and check that one shows what the other did.
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import httpx
 import pytest
 
-from services.common import keys
 from services.common.session import free_port, wait_for_port
 from services.supervisor.client import SupervisorClient
+from tests.services_helpers import REPO, Proc, Router, alive, run_cli, wait, wait_alive
 
-REPO = Path(__file__).resolve().parents[1]
 STATIC = REPO / "services" / "dashboard" / "static"
-
-
-class Proc:
-    """`overseer ARGV...` as a subprocess, output in a log file."""
-
-    def __init__(self, name: str, argv: list[str], logdir: Path):
-        self.name, self.log_path = name, logdir / f"{name}.log"
-        self._log = open(self.log_path, "a", encoding="utf-8")
-        self.proc = subprocess.Popen([sys.executable, "-m", "services.cli", *argv], cwd=REPO, stdout=self._log,
-                                     stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-    def output(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def stop(self, timeout: float = 10.0) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        return self.proc.returncode
-
-
-def wait(pred, timeout: float, every: float = 0.1, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(every)
 
 
 class Dashboard:
@@ -86,10 +45,6 @@ class Dashboard:
         return self.proc.stop()
 
 
-def alive(session, cell: str, service: str) -> bool:
-    return bool(list(session.liveliness().get(keys.alive(cell, service), timeout=1.0)))
-
-
 @pytest.fixture(scope="module")
 def cell(module_router, tmp_path_factory):
     """Router + supervisor + dashboard (robots are started by the test that needs them)."""
@@ -98,7 +53,7 @@ def cell(module_router, tmp_path_factory):
     procs = {"supervisor": Proc("supervisor", ["supervisor", "--model", "paper", "--cell", "paper", "--connect", ep,
                                               "--journal", str(logdir / "journal.sqlite")], logdir)}
     with module_router.session() as session:
-        wait(lambda: alive(session, "paper", "supervisor"), 30, what="the supervisor's liveliness")
+        wait_alive(session, "paper", "supervisor", procs["supervisor"], 30)
         dash = Dashboard(ep, logdir)
         client = SupervisorClient(session, "paper", timeout=5)
         try:
@@ -326,8 +281,6 @@ def test_supervisor_down_shows_unreachable_and_refuses_actions(cell):
 
 
 def test_dashboard_without_a_router_serves_the_page_and_connects_when_it_appears(tmp_path):
-    from tests.conftest import Router
-
     port = free_port()
     dash = Dashboard(f"tcp/127.0.0.1:{port}", tmp_path)
     router = None
@@ -339,11 +292,7 @@ def test_dashboard_without_a_router_serves_the_page_and_connects_when_it_appears
         assert dash.http.get("/").status_code == 200 and dash.http.get("/api/graphs").status_code == 200
         r = dash.http.post("/api/deliver", json={})
         assert r.status_code == 503 and "the supervisor does not answer" in r.json()["error"]
-        router = Router.__new__(Router)  # a router on exactly the port the dashboard was told
-        router.port, router.endpoint = port, f"tcp/127.0.0.1:{port}"
-        router.proc = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", router.endpoint],
-                                       cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        wait_for_port("127.0.0.1", port, timeout=20)
+        router = Router(port=port)  # on exactly the port the dashboard was told
         v = wait(lambda: (lambda v: v if v["bus"]["state"] == "ok" else None)(dash.view()), 15,
                  what="the dashboard to connect")
         assert v["services"]["dashboard"] is True  # its own liveliness token is on the bus
@@ -355,9 +304,7 @@ def test_dashboard_without_a_router_serves_the_page_and_connects_when_it_appears
         v = wait(lambda: (lambda v: v if v["bus"]["state"] == "unreachable" else None)(dash.view()), 10,
                  what="the dashboard to notice the router is gone")
         assert "lost the router" in v["bus"]["error"] and v["services"]["dashboard"] is False
-        router.proc = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", router.endpoint],
-                                       cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        wait_for_port("127.0.0.1", port, timeout=20)
+        router = Router(port=port)
         wait(lambda: dash.view()["bus"]["state"] == "ok", 15, what="the dashboard to reconnect")
     finally:
         assert dash.close() in (0, -15)
@@ -369,8 +316,7 @@ def test_cli_refuses_a_bad_model_a_bad_port_and_a_busy_port():
     import socket
 
     def run(*argv):
-        return subprocess.run([sys.executable, "-m", "services.cli", "dashboard", "--connect", "tcp/127.0.0.1:1", *argv],
-                              cwd=REPO, capture_output=True, text=True, timeout=120)
+        return run_cli("dashboard", "--connect", "tcp/127.0.0.1:1", *argv, timeout=120)
 
     r = run("--model", "nope", "--port", str(free_port()))
     assert r.returncode == 1 and "cannot load model 'nope'" in r.stderr and "built-in:" in r.stderr

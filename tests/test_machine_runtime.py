@@ -10,6 +10,7 @@ resumes its state and its seq; an operator reset is adopted.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import msgpack
@@ -22,6 +23,8 @@ from services.common.machine import Behaviour, MachineRuntime
 from services.common.protocol.machine import MachineCommand, MachineCommandReply, MachineStatus
 from services.supervisor.client import SupervisorClient
 from services.supervisor.process import SupervisorProcess
+from tests import services_helpers
+from tests.services_helpers import run_cli
 
 TEST_MODEL = """
 name = "runtime_test"
@@ -51,13 +54,8 @@ follow = { after = 3, next = [5], strict = true }
 """
 
 
-def wait_until(pred, timeout=10.0, every=0.02):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(every)
-    return bool(pred())
+#: the runtimes here tick every 50 ms: poll their state every 20 ms
+wait_until = functools.partial(services_helpers.wait_until, every=0.02)
 
 
 class Script(Behaviour):
@@ -113,230 +111,216 @@ def test_model(tmp_path):
     return str(path)
 
 
-def start_supervisor(router, session, journal, model, cell):
-    sup = SupervisorProcess(router.endpoint, journal, cell=cell, model=model)
-    sup.wait_ready(session)
-    return sup
+class Rig:
+    """A test's cell on the router: a session for the test, one for the machine, the real
+    supervisor (a process on the test's journal) and the machine runtimes; the fixture stops
+    every runtime still running, then every supervisor."""
 
+    def __init__(self, router, s_test, s_m, journal):
+        self.router, self.s_test, self.s_m, self.journal = router, s_test, s_m, journal
+        self._sups: list[SupervisorProcess] = []
+        self._rts: list[MachineRuntime] = []
 
-def make_runtime(session, cell, model, machine, rec, **kw):
-    cellm = load_cell(model)
-    a = cellm.machines[machine]
-    rt = MachineRuntime(session, cell, machine, a, rec.behaviours(a.state_names), **kw)
-    rt.start()
-    assert rt.wait_started(), f"{machine} did not start: {rt.waiting}"
-    return rt
+    def supervisor(self, model: str, cell: str) -> SupervisorProcess:
+        """Start one and wait until it answers (again on the same journal: it recovers)."""
+        sup = SupervisorProcess(self.router.endpoint, self.journal, cell=cell, model=model)
+        self._sups.append(sup)
+        sup.wait_ready(self.s_test)
+        return sup
 
+    def runtime(self, cell: str, model: str, machine: str, rec: Recorder, start: bool = True,
+                **kw) -> MachineRuntime:
+        """`machine`'s runtime with `rec`'s scripted behaviours, started unless `start=False`."""
+        a = load_cell(model).machines[machine]
+        rt = MachineRuntime(self.s_m, cell, machine, a, rec.behaviours(a.state_names), **kw)
+        self._rts.append(rt)
+        if start:
+            rt.start()
+            assert rt.wait_started(), f"{machine} did not start: {rt.waiting}"
+        return rt
 
-def test_a_denied_request_waits_for_a_state_publication_that_enables_it(router, tmp_path):
-    cell = "rt1"
-    with router.session() as s_test, router.session() as s_m:
-        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", "paper", cell)
-        rt = None
-        try:
-            rec = Recorder()
-            rec.go["Idle"], rec.want["Idle"] = True, 19  # the conveyor wants to move the box at once
-            rt = make_runtime(s_m, cell, "paper", "conveyor", rec, resync_s=60.0)
-            client = SupervisorClient(s_test, cell)
-            assert wait_until(lambda: rt.history, 5)
-            time.sleep(1.0)  # many ticks: the behaviour keeps wanting 19
-            assert rec.ticks["Idle"] > 10
-            assert rt.submissions == 1 and rt.history == [("request", 19, 1, "disabled")]
-            assert "waiting for a supervisor state that enables it" in rt.waiting
-            # the first task walks and reaches its goal: new states, none enables 19
-            for ev in (1, 3):
-                assert client.submit("first_task", ev).accepted
-            time.sleep(0.8)
-            assert rt.sup.seq == 2 and rt.submissions == 1 and rt.state == 0
-            # docking finished: the publication enables 19, the conveyor asks again and gets it
-            assert client.submit("first_task", 5).accepted
-            assert wait_until(lambda: rt.state == 1, 5)
-            assert rt.submissions == 2 and rt.history[-1] == ("request", 19, 2, "accepted")
-            st = client.state()
-            assert st.machines["conveyor"] == 1 and st.seqs["conveyor"] == 2 and st.state == 5
-            assert rec.calls[-1] == ("enter", "Working", False)
-        finally:
-            if rt:
-                rt.stop()
-            sup.close()
+    def stop(self, rt: MachineRuntime) -> None:
+        self._rts.remove(rt)
+        rt.stop()
 
-
-def test_reports_are_retried_in_order_until_the_supervisor_records_them(router, tmp_path, test_model):
-    cell = "rt2"
-    journal = tmp_path / "j.sqlite"
-    with router.session() as s_test, router.session() as s_m:
-        sup = start_supervisor(router, s_test, journal, test_model, cell)
-        rt = None
-        try:
-            rec = Recorder()
-            rec.go["Idle"], rec.want["Idle"] = True, 1
-            rt = make_runtime(s_m, cell, test_model, "m", rec, retry_s=0.2)
-            assert wait_until(lambda: rt.state == 1, 5)
-            sup.kill()  # the supervisor crashes; then the machine finds two facts, in this order
-            assert wait_until(lambda: rt.link == "unreachable", 5)
-            rec.reports["Up"] = [2, 4]
-            assert wait_until(lambda: rt.inflight is not None and rt.submissions >= 3, 10)
-            first_seq = rt.inflight.seq
-            assert rt.inflight.event == 2 and rt.inflight.kind == "report"
-            assert [e for e, _ in rt.reports] == [2, 4] and rt.state == 1
-            assert rt.link == "unreachable"
-            sup.close()
-            sup = start_supervisor(router, s_test, journal, test_model, cell)  # same journal: recovers
-            assert wait_until(lambda: rt.state == 3, 15), rt.status()
-            assert not rt.reports
-            log = [e for e in SupervisorClient(s_test, cell).log() if e.machine == "m"]
-            assert [(e.event, e.seq) for e in log] == [(1, 1), (2, first_seq), (4, first_seq + 1)]
-            assert first_seq == 2  # every retry of report 2 used the same seq
-            assert rt.history == [("request", 1, 1, "accepted"), ("report", 2, 2, "accepted"),
-                                  ("report", 4, 3, "accepted")]
-        finally:
-            if rt:
-                rt.stop()
-            sup.close()
-
-
-def test_an_unreachable_supervisor_holds_the_machine_and_no_controllable_event_happens(router, tmp_path):
-    cell = "rt3"
-    journal = tmp_path / "j.sqlite"
-    with router.session() as s_test, router.session() as s_m:
-        sup = start_supervisor(router, s_test, journal, "paper", cell)
-        rt = None
-        try:
-            rec = Recorder()
-            rec.drives.add("Walking")
-            rec.go["Idle"], rec.want["Idle"] = True, 1
-            rec.want["Walking"] = 3
-            rt = make_runtime(s_m, cell, "paper", "first_task", rec, retry_s=0.3)
-            assert wait_until(lambda: rt.state == 1 and rec.count("drive", "Walking") > 5, 5)
-            sup.kill()
-            assert wait_until(lambda: rec.count("hold", "Walking") == 1, 5), "the body was not stopped"
-            assert rt.link == "unreachable"
-            drives = rec.count("drive", "Walking")
-            rec.go["Walking"] = True  # the robot has arrived, it would now ask for 3
-            time.sleep(1.5)
-            assert rec.count("drive", "Walking") == drives, "the behaviour kept driving without a supervisor"
-            assert rt.state == 1 and rec.count("enter", "Docking") == 0
-            assert rec.count("hold", "Walking") == 1
-            sup.close()
-            sup = start_supervisor(router, s_test, journal, "paper", cell)
-            assert wait_until(lambda: rt.state == 2, 15), rt.status()
-            assert rt.link == "ok"
-            st = SupervisorClient(s_test, cell).state()
-            assert st.machines["first_task"] == 2 and st.state == 3
-        finally:
-            if rt:
-                rt.stop()
-            sup.close()
-
-
-def test_a_restarted_machine_resumes_its_state_and_continues_its_seq(router, tmp_path, test_model):
-    cell = "rt4"
-    with router.session() as s_test, router.session() as s_m:
-        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
-        rt = rt2 = None
-        try:
-            rec = Recorder()
-            rec.go["Idle"], rec.want["Idle"] = True, 1
-            rt = make_runtime(s_m, cell, test_model, "m", rec)
-            assert wait_until(lambda: rt.state == 1, 5)
-            rec.reports["Up"] = [2]
-            assert wait_until(lambda: rt.state == 2, 5)
+    def close(self) -> None:
+        for rt in reversed(self._rts):
             rt.stop()
-            rt = None
-            rec2 = Recorder()
-            rec2.reports["Hot"] = [4]
-            rt2 = make_runtime(s_m, cell, test_model, "m", rec2)
-            assert rec2.calls[0] == ("enter", "Hot", True)  # taken from the supervisor, not its initial
-            assert rt2.seq == 2
-            assert wait_until(lambda: rt2.state == 3, 5)
-            assert rt2.history == [("report", 4, 3, "accepted")]  # seq 3: above the recorded 2, no replay
-        finally:
-            for r in (rt, rt2):
-                if r:
-                    r.stop()
+        for sup in self._sups:
             sup.close()
 
 
-def test_an_operator_reset_after_a_halt_is_adopted(router, tmp_path, test_model):
+@pytest.fixture
+def rig(router, tmp_path):
+    with router.session() as s_test, router.session() as s_m:
+        r = Rig(router, s_test, s_m, tmp_path / "j.sqlite")
+        try:
+            yield r
+        finally:
+            r.close()
+
+
+def test_a_denied_request_waits_for_a_state_publication_that_enables_it(rig):
+    cell = "rt1"
+    rig.supervisor("paper", cell)
+    rec = Recorder()
+    rec.go["Idle"], rec.want["Idle"] = True, 19  # the conveyor wants to move the box at once
+    rt = rig.runtime(cell, "paper", "conveyor", rec, resync_s=60.0)
+    client = SupervisorClient(rig.s_test, cell)
+    assert wait_until(lambda: rt.history, 5)
+    time.sleep(1.0)  # many ticks: the behaviour keeps wanting 19
+    assert rec.ticks["Idle"] > 10
+    assert rt.submissions == 1 and rt.history == [("request", 19, 1, "disabled")]
+    assert "waiting for a supervisor state that enables it" in rt.waiting
+    # the first task walks and reaches its goal: new states, none enables 19
+    for ev in (1, 3):
+        assert client.submit("first_task", ev).accepted
+    time.sleep(0.8)
+    assert rt.sup.seq == 2 and rt.submissions == 1 and rt.state == 0
+    # docking finished: the publication enables 19, the conveyor asks again and gets it
+    assert client.submit("first_task", 5).accepted
+    assert wait_until(lambda: rt.state == 1, 5)
+    assert rt.submissions == 2 and rt.history[-1] == ("request", 19, 2, "accepted")
+    st = client.state()
+    assert st.machines["conveyor"] == 1 and st.seqs["conveyor"] == 2 and st.state == 5
+    assert rec.calls[-1] == ("enter", "Working", False)
+
+
+def test_reports_are_retried_in_order_until_the_supervisor_records_them(rig, test_model):
+    cell = "rt2"
+    sup = rig.supervisor(test_model, cell)
+    rec = Recorder()
+    rec.go["Idle"], rec.want["Idle"] = True, 1
+    rt = rig.runtime(cell, test_model, "m", rec, retry_s=0.2)
+    assert wait_until(lambda: rt.state == 1, 5)
+    sup.kill()  # the supervisor crashes; then the machine finds two facts, in this order
+    assert wait_until(lambda: rt.link == "unreachable", 5)
+    rec.reports["Up"] = [2, 4]
+    assert wait_until(lambda: rt.inflight is not None and rt.submissions >= 3, 10)
+    first_seq = rt.inflight.seq
+    assert rt.inflight.event == 2 and rt.inflight.kind == "report"
+    assert [e for e, _ in rt.reports] == [2, 4] and rt.state == 1
+    assert rt.link == "unreachable"
+    sup.close()
+    rig.supervisor(test_model, cell)  # same journal: recovers
+    assert wait_until(lambda: rt.state == 3, 15), rt.status()
+    assert not rt.reports
+    log = [e for e in SupervisorClient(rig.s_test, cell).log() if e.machine == "m"]
+    assert [(e.event, e.seq) for e in log] == [(1, 1), (2, first_seq), (4, first_seq + 1)]
+    assert first_seq == 2  # every retry of report 2 used the same seq
+    assert rt.history == [("request", 1, 1, "accepted"), ("report", 2, 2, "accepted"),
+                          ("report", 4, 3, "accepted")]
+
+
+def test_an_unreachable_supervisor_holds_the_machine_and_no_controllable_event_happens(rig):
+    cell = "rt3"
+    sup = rig.supervisor("paper", cell)
+    rec = Recorder()
+    rec.drives.add("Walking")
+    rec.go["Idle"], rec.want["Idle"] = True, 1
+    rec.want["Walking"] = 3
+    rt = rig.runtime(cell, "paper", "first_task", rec, retry_s=0.3)
+    assert wait_until(lambda: rt.state == 1 and rec.count("drive", "Walking") > 5, 5)
+    sup.kill()
+    assert wait_until(lambda: rec.count("hold", "Walking") == 1, 5), "the body was not stopped"
+    assert rt.link == "unreachable"
+    drives = rec.count("drive", "Walking")
+    rec.go["Walking"] = True  # the robot has arrived, it would now ask for 3
+    time.sleep(1.5)
+    assert rec.count("drive", "Walking") == drives, "the behaviour kept driving without a supervisor"
+    assert rt.state == 1 and rec.count("enter", "Docking") == 0
+    assert rec.count("hold", "Walking") == 1
+    sup.close()
+    rig.supervisor("paper", cell)
+    assert wait_until(lambda: rt.state == 2, 15), rt.status()
+    assert rt.link == "ok"
+    st = SupervisorClient(rig.s_test, cell).state()
+    assert st.machines["first_task"] == 2 and st.state == 3
+
+
+def test_a_restarted_machine_resumes_its_state_and_continues_its_seq(rig, test_model):
+    cell = "rt4"
+    rig.supervisor(test_model, cell)
+    rec = Recorder()
+    rec.go["Idle"], rec.want["Idle"] = True, 1
+    rt = rig.runtime(cell, test_model, "m", rec)
+    assert wait_until(lambda: rt.state == 1, 5)
+    rec.reports["Up"] = [2]
+    assert wait_until(lambda: rt.state == 2, 5)
+    rig.stop(rt)
+    rec2 = Recorder()
+    rec2.reports["Hot"] = [4]
+    rt2 = rig.runtime(cell, test_model, "m", rec2)
+    assert rec2.calls[0] == ("enter", "Hot", True)  # taken from the supervisor, not its initial
+    assert rt2.seq == 2
+    assert wait_until(lambda: rt2.state == 3, 5)
+    assert rt2.history == [("report", 4, 3, "accepted")]  # seq 3: above the recorded 2, no replay
+
+
+def test_an_operator_reset_after_a_halt_is_adopted(rig, test_model):
     cell = "rt5"
-    with router.session() as s_test, router.session() as s_m:
-        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
-        rt = None
-        try:
-            rec = Recorder()
-            rt = make_runtime(s_m, cell, test_model, "m", rec)
-            rec.reports["Idle"] = [4]  # a fact the plant model says cannot happen in Idle
-            assert wait_until(lambda: rt.link == "halted", 5)
-            assert rec.count("hold", "Idle") == 1 and not rt.reports  # the halt recorded it
-            client = SupervisorClient(s_test, cell)
-            assert client.state().mode == "halted"
-            rec.go["Idle"], rec.want["Idle"] = True, 1
-            time.sleep(0.5)
-            assert rt.state == 0 and rt.history[-1][3] == "halted"  # no request while halted
-            assert client.reset(reason="test").accepted
-            assert wait_until(lambda: rt.state == 1, 5), rt.status()
-            assert rt.link == "ok"
-        finally:
-            if rt:
-                rt.stop()
-            sup.close()
+    rig.supervisor(test_model, cell)
+    rec = Recorder()
+    rt = rig.runtime(cell, test_model, "m", rec)
+    rec.reports["Idle"] = [4]  # a fact the plant model says cannot happen in Idle
+    assert wait_until(lambda: rt.link == "halted", 5)
+    assert rec.count("hold", "Idle") == 1 and not rt.reports  # the halt recorded it
+    client = SupervisorClient(rig.s_test, cell)
+    assert client.state().mode == "halted"
+    rec.go["Idle"], rec.want["Idle"] = True, 1
+    time.sleep(0.5)
+    assert rt.state == 0 and rt.history[-1][3] == "halted"  # no request while halted
+    assert client.reset(reason="test").accepted
+    assert wait_until(lambda: rt.state == 1, 5), rt.status()
+    assert rt.link == "ok"
 
 
-def test_status_liveliness_and_commands(router, tmp_path, test_model):
+def test_status_liveliness_and_commands(rig, test_model):
     cell = "rt6"
-    with router.session() as s_test, router.session() as s_m:
-        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
-        rt = None
-        statuses: list[MachineStatus] = []
-        sub = s_test.declare_subscriber(keys.machine_status(cell, "n"),
-                                        lambda s: statuses.append(MachineStatus.decode(s.payload)))
-        try:
-            rec = Recorder()
-            rt = make_runtime(s_m, cell, test_model, "n", rec)
-            assert list(s_test.liveliness().get(keys.alive(cell, "n"), timeout=2))
-            rec.want["Idle"] = 5
-            key = keys.machine_command(cell, "n")
-            replies = [MachineCommandReply.decode(r.ok.payload) for r in
-                       s_test.get(key, payload=MachineCommand(action="ack").encode(), timeout=3)]
-            assert replies and replies[0].accepted and replies[0].state_name == "Idle"
-            replies = [MachineCommandReply.decode(r.ok.payload) for r in
-                       s_test.get(key, payload=MachineCommand(action="deliver").encode(), timeout=3)]
-            assert not replies[0].accepted and "takes no 'deliver' command" in replies[0].reason
-            bad = [MachineCommandReply.decode(r.ok.payload) for r in s_test.get(key, payload=b"\x01", timeout=3)]
-            assert not bad[0].accepted and "bad command" in bad[0].reason
-            assert wait_until(lambda: any(s.wanted == 5 and "denied" in s.waiting for s in statuses), 5)
-            assert all(s.machine == "n" and s.link == "ok" for s in statuses)
-        finally:
-            sub.undeclare()
-            if rt:
-                rt.stop()
-            sup.close()
-        assert not list(s_test.liveliness().get(keys.alive(cell, "n"), timeout=1))
+    s_test = rig.s_test
+    rig.supervisor(test_model, cell)
+    statuses: list[MachineStatus] = []
+    sub = s_test.declare_subscriber(keys.machine_status(cell, "n"),
+                                    lambda s: statuses.append(MachineStatus.decode(s.payload)))
+    try:
+        rec = Recorder()
+        rt = rig.runtime(cell, test_model, "n", rec)
+        assert list(s_test.liveliness().get(keys.alive(cell, "n"), timeout=2))
+        rec.want["Idle"] = 5
+        key = keys.machine_command(cell, "n")
+        replies = [MachineCommandReply.decode(r.ok.payload) for r in
+                   s_test.get(key, payload=MachineCommand(action="ack").encode(), timeout=3)]
+        assert replies and replies[0].accepted and replies[0].state_name == "Idle"
+        replies = [MachineCommandReply.decode(r.ok.payload) for r in
+                   s_test.get(key, payload=MachineCommand(action="deliver").encode(), timeout=3)]
+        assert not replies[0].accepted and "takes no 'deliver' command" in replies[0].reason
+        bad = [MachineCommandReply.decode(r.ok.payload) for r in s_test.get(key, payload=b"\x01", timeout=3)]
+        assert not bad[0].accepted and "bad command" in bad[0].reason
+        assert wait_until(lambda: any(s.wanted == 5 and "denied" in s.waiting for s in statuses), 5)
+        assert all(s.machine == "n" and s.link == "ok" for s in statuses)
+    finally:
+        sub.undeclare()
+    rig.stop(rt)
+    assert not list(s_test.liveliness().get(keys.alive(cell, "n"), timeout=1))
 
 
 def test_machine_clis_refuse_bad_arguments_with_reasons(router):
-    import subprocess
-    import sys
-
     from services.robot.cli import TASKS  # noqa: F401  (the module imports without a bus)
 
-    def cli(*argv):
-        return subprocess.run([sys.executable, "-m", "services.cli", *argv], capture_output=True, text=True,
-                              timeout=60, cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
-
-    out = cli("robot", "--task", "first", "--first-goal", "1", "--connect", router.endpoint)
+    out = run_cli("robot", "--task", "first", "--first-goal", "1", "--connect", router.endpoint)
     assert out.returncode == 2 and "expected X,Y or X,Y,YAW" in out.stderr
-    out = cli("robot", "--task", "first", "--machine", "nobody", "--connect", router.endpoint)
+    out = run_cli("robot", "--task", "first", "--machine", "nobody", "--connect", router.endpoint)
     assert out.returncode == 2 and "has no machine 'nobody'" in out.stderr
-    out = cli("robot", "--task", "first", "--body", "ros2", "--ros-namespace", "/bad name", "--connect", router.endpoint)
+    out = run_cli("robot", "--task", "first", "--body", "ros2", "--ros-namespace", "/bad name",
+                  "--connect", router.endpoint)
     assert out.returncode == 2 and "invalid ROS 2 name" in out.stderr
-    out = cli("conveyor", "--speed", "2", "--connect", router.endpoint)
+    out = run_cli("conveyor", "--speed", "2", "--connect", router.endpoint)
     assert out.returncode == 2 and "--speed" in out.stderr
-    out = cli("deliver", "--second-goal", "a,b", "--connect", router.endpoint)
+    out = run_cli("deliver", "--second-goal", "a,b", "--connect", router.endpoint)
     assert out.returncode == 2 and "expected numbers" in out.stderr
-    out = cli("deliver", "--connect", router.endpoint, "--timeout", "1")
+    out = run_cli("deliver", "--connect", router.endpoint, "--timeout", "1")
     assert out.returncode == 1 and "does not answer" in out.stderr
-    out = cli("ack", "--connect", router.endpoint, "--timeout", "1")
+    out = run_cli("ack", "--connect", router.endpoint, "--timeout", "1")
     assert out.returncode == 1 and "does not answer" in out.stderr
 
 
@@ -344,39 +328,31 @@ def _logged_data(s_test, cell, machine):
     return [e.data or {} for e in SupervisorClient(s_test, cell).log() if e.machine == machine]
 
 
-def test_a_submission_never_carries_wall_time_as_t(router, tmp_path, test_model):
+def test_a_submission_never_carries_wall_time_as_t(rig, test_model):
     """Without any sim clock, `t` is None and the monotonic seconds are under `wall`."""
     cell = "rtclock1"
-    with router.session() as s_test, router.session() as s_m:
-        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
-        rt = None
-        try:
-            rec = Recorder()
-            rec.go["Idle"], rec.want["Idle"] = True, 1
-            rt = make_runtime(s_m, cell, test_model, "m", rec)
-            assert wait_until(lambda: rt.state == 1, 5)
-            (data,) = _logged_data(s_test, cell, "m")
-            assert data["t"] is None
-            assert isinstance(data["wall"], float) and abs(data["wall"] - time.monotonic()) < 30
-        finally:
-            if rt:
-                rt.stop()
-            sup.close()
+    rig.supervisor(test_model, cell)
+    rec = Recorder()
+    rec.go["Idle"], rec.want["Idle"] = True, 1
+    rt = rig.runtime(cell, test_model, "m", rec)
+    assert wait_until(lambda: rt.state == 1, 5)
+    (data,) = _logged_data(rig.s_test, cell, "m")
+    assert data["t"] is None
+    assert isinstance(data["wall"], float) and abs(data["wall"] - time.monotonic()) < 30
 
 
-def test_the_first_submission_waits_for_the_sim_clock_while_physics_is_alive(router, tmp_path, test_model):
+def test_the_first_submission_waits_for_the_sim_clock_while_physics_is_alive(rig, test_model):
     """The physics service's token is up but its clock starts late: the first event waits for it
     and carries simulation time, not monotonic seconds."""
     cell = "rtclock2"
-    with router.session() as s_test, router.session() as s_m, router.session() as s_phys:
-        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+    with rig.router.session() as s_phys:
+        rig.supervisor(test_model, cell)
         token = s_phys.liveliness().declare_token(keys.alive(cell, "physics"))
         clock = s_phys.declare_publisher(keys.sim_clock(cell))
-        rt = None
         try:
             rec = Recorder()
             rec.go["Idle"], rec.want["Idle"] = True, 1
-            rt = make_runtime(s_m, cell, test_model, "m", rec)
+            rt = rig.runtime(cell, test_model, "m", rec)
             rt.clock_wait_s = 30.0
             time.sleep(0.8)
             assert rt.state == 0 and rt.submissions == 0, rt.history
@@ -385,27 +361,22 @@ def test_the_first_submission_waits_for_the_sim_clock_while_physics_is_alive(rou
                 clock.put(msgpack.packb({"t": 12.5, "rate": 1.0}))
                 time.sleep(0.05)
             assert wait_until(lambda: rt.state == 1, 5), rt.status()
-            (data,) = _logged_data(s_test, cell, "m")
+            (data,) = _logged_data(rig.s_test, cell, "m")
             assert data["t"] == 12.5 and "wall" not in data
         finally:
-            if rt:
-                rt.stop()
             clock.undeclare()
             token.undeclare()
-            sup.close()
 
 
-def test_the_wait_for_the_sim_clock_is_bounded(router, tmp_path, test_model):
+def test_the_wait_for_the_sim_clock_is_bounded(rig, test_model):
     """Physics alive but silent: after `clock_wait_s` the machine submits anyway, with t=None."""
     cell = "rtclock3"
-    with router.session() as s_test, router.session() as s_m, router.session() as s_phys:
-        sup = start_supervisor(router, s_test, tmp_path / "j.sqlite", test_model, cell)
+    with rig.router.session() as s_phys:
+        rig.supervisor(test_model, cell)
         token = s_phys.liveliness().declare_token(keys.alive(cell, "physics"))
-        rt = None
         try:
             rec = Recorder()
-            cellm = load_cell(test_model)
-            rt = MachineRuntime(s_m, cell, "m", cellm.machines["m"], rec.behaviours(cellm.machines["m"].state_names))
+            rt = rig.runtime(cell, test_model, "m", rec, start=False)
             rt.clock_wait_s = 1.0
             rt.start()
             assert rt.wait_started()
@@ -414,10 +385,7 @@ def test_the_wait_for_the_sim_clock_is_bounded(router, tmp_path, test_model):
             rec.go["Idle"], rec.want["Idle"] = True, 1
             assert wait_until(lambda: rt.state == 1, 10), rt.status()
             assert time.monotonic() - t0 >= 0.9
-            (data,) = _logged_data(s_test, cell, "m")
+            (data,) = _logged_data(rig.s_test, cell, "m")
             assert data["t"] is None and isinstance(data["wall"], float)
         finally:
-            if rt:
-                rt.stop()
             token.undeclare()
-            sup.close()
