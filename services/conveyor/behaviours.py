@@ -5,7 +5,9 @@
            polling, for the state publication that enables it.
   Working  runs the belt until the box has left it onto the robot's tray (on the tray,
            its trailing face past the belt's end, at rest for `handover_s`), stops,
-           requests 7.  A box on the floor is reported as 2.
+           requests 7.  A box on the floor is reported as 2, and so is a box stranded off
+           the belt but not on the tray (overhanging its edge, say) for `stranded_s`: it
+           will not arrive, and waiting for it would stall the cell.
            With no box on the belt at the start it asks for one (sim: `spawn_box`).
   Fail     puts a new box on the belt (sim: `spawn_box`; a real belt: the operator, then
            `overseer ack`), then requests 15.
@@ -31,6 +33,7 @@ class BeltConfig:
     belt_end_x: float | None = None  # m: the discharge end (site belt_end); the box must be past it
     box_half: float = 0.15  # m: half the box's length along the belt
     clearance: float = 0.01  # m: gap between the box's trailing face and the belt's end
+    stranded_s: float = 8.0  # s a box may be neither on the belt, nor on the tray, nor on the floor
 
 
 class _Belt(Behaviour):
@@ -65,6 +68,7 @@ class Working(_Belt):
         self.t_cmd = -1e9
         self.asked_box = False
         self.handed = None
+        self.stranded = None  # since when the box is off the belt, not on the tray, not on the floor
 
     def observe(self, ctx: Context) -> None:
         s = self.belt.state
@@ -87,6 +91,16 @@ class Working(_Belt):
             ok, why = self.belt.spawn_box()
             ctx.say(f"no box on the belt: {why}")
             return None
+        if s.box_present and self.asked_box and not (s.box_on_belt or s.box_on_tray or s.box_on_floor):
+            if self.stranded is None:
+                self.stranded = now
+            if now - self.stranded >= self.config.stranded_s:
+                self.belt.stop()
+                ctx.report(2, why=f"box stranded: off the belt but not on the tray for {self.config.stranded_s:.0f} s",
+                           box=[round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)])
+                return None
+        else:
+            self.stranded = None
         clear = (not s.box_on_belt or self.config.belt_end_x is None
                  or s.box_x - self.config.box_half > self.config.belt_end_x + self.config.clearance)
         if s.box_present and s.box_on_tray and clear and abs(s.box_speed) < self.config.still_speed:
