@@ -193,6 +193,18 @@ def lie_at_dock_with_box_on_the_belt(c: Cell) -> None:
 SITES = {"robot_start": (-3.0, -1.5), "first_goal": (0.64, -3.6), "dock": (0.64, -4.5), "second_goal": (-2.0, 3.5)}
 
 
+def start_walking(c: Cell) -> Proc:
+    """The robot at its start, the first task running and sent the operator's `deliver`
+    command straight (not through the other task): it asks for event 1 and walks."""
+    from services.common.protocol.machine import MachineCommand
+    from services.robot.operator import command
+
+    place_robot(c, "robot_start")
+    p = c.robot("first")
+    assert command(c.session, c.cell, "first_task", MachineCommand(action="deliver"), 5).accepted
+    return p
+
+
 @pytest.mark.slow
 def test_the_first_task_walks_to_the_conveyor_and_docks(scene, module_router):
     c = scene
@@ -277,11 +289,7 @@ def test_the_second_task_stands_up_and_climbs_to_the_second_floor(scene):
 
 def test_a_restarted_first_task_resumes_walking_from_where_it_stands(scene):
     c = scene
-    place_robot(c, "robot_start")
-    p = c.robot("first")
-    from services.common.protocol.machine import MachineCommand
-    from services.robot.operator import command
-    assert command(c.session, c.cell, "first_task", MachineCommand(action="deliver"), 5).accepted
+    p = start_walking(c)
     assert c.wait(lambda: math.hypot(c.body.x + 3.0, c.body.y + 1.5) > 1.0, 60), c.logs()
     p.kill()  # kill -9 in the middle of the walk
     del c.procs["first_task"]
@@ -300,11 +308,7 @@ def test_a_restarted_first_task_resumes_walking_from_where_it_stands(scene):
 
 def test_a_fall_is_reported_and_the_robot_recovers(scene):
     c = scene
-    place_robot(c, "robot_start")
-    c.robot("first")
-    from services.common.protocol.machine import MachineCommand
-    from services.robot.operator import command
-    assert command(c.session, c.cell, "first_task", MachineCommand(action="deliver"), 5).accepted
+    start_walking(c)
     assert c.wait(lambda: c.events() == [1] and c.body.vx > 0.2, 60), c.logs()
     c.query("fault", FaultRequest(kind="push_robot", force=900.0, direction=math.pi / 2, duration=0.2))
     assert c.wait_events([1, 0, 17], 60), c.logs()
@@ -316,11 +320,7 @@ def test_a_fall_is_reported_and_the_robot_recovers(scene):
 
 def test_without_the_supervisor_the_walking_robot_stops_and_takes_no_event(scene):
     c = scene
-    place_robot(c, "robot_start")
-    c.robot("first")
-    from services.common.protocol.machine import MachineCommand
-    from services.robot.operator import command
-    assert command(c.session, c.cell, "first_task", MachineCommand(action="deliver"), 5).accepted
+    start_walking(c)
     assert c.wait(lambda: c.events() == [1] and c.body.vx > 0.2, 60), c.logs()
     c.procs.pop("supervisor").kill()  # kill -9
     try:
