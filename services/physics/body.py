@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from .command import BodyCommand
 from .world import BOX_HALF, World
 
 log = logging.getLogger("overseer.physics.body")
@@ -27,36 +27,15 @@ FALL_ANGLE = 0.5  # rad
 FALL_HEIGHT = 0.12  # m, trunk centre above the surface under it
 STAND_HEIGHT = 0.38  # m, trunk centre when standing (quadruped.xml)
 TRAY_ABOVE_TRUNK = 0.06  # m, tray top above the trunk centre (quadruped.xml)
-MODES = ("walk", "stand", "lie")
 LEGS = ("FL", "FR", "RL", "RR")
 JOINTS = ("hip", "thigh", "calf")
 TRAY_INNER = (0.20, 0.18)  # m, half extents of the tray's inner area (quadruped.xml)
-TRAY_MAX_SPEED = 0.5  # m/s, surface speed limit of the tray's rollers (either direction)
 
 try:
     from .world import DOCK_TRAY_HEIGHT
 except Exception:  # pragma: no cover
     DOCK_TRAY_HEIGHT = 0.26
 LIE_HEIGHT = DOCK_TRAY_HEIGHT - TRAY_ABOVE_TRUNK
-
-
-@dataclass(frozen=True)
-class Command:
-    """What the body is told to do: velocities in the heading frame, trunk height, mode,
-    and the surface speed of the tray's rollers (+ carries toward the robot's left)."""
-
-    vx: float = 0.0
-    vy: float = 0.0
-    wz: float = 0.0
-    height: float | None = None
-    mode: str = "stand"
-    tray: float = 0.0
-
-    def __post_init__(self):
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if not math.isfinite(self.tray) or abs(self.tray) > TRAY_MAX_SPEED:
-            raise ValueError(f"tray must be finite and within +-{TRAY_MAX_SPEED} m/s, got {self.tray!r}")
 
 
 def euler(rot: np.ndarray) -> tuple[float, float, float]:
@@ -101,7 +80,7 @@ class JointPoseController:
         self.dadr = model.jnt_dofadr[self.joints]
         root = model.joint(f"{prefix}root").id
         self.root_q, self.root_v = int(model.jnt_qposadr[root]), int(model.jnt_dofadr[root])
-        self.command = Command()
+        self.command = BodyCommand()
         self.height = STAND_HEIGHT
         self.ground = 0.0
         self.sag = 0.0
@@ -148,7 +127,7 @@ class JointPoseController:
         data.qvel[self.root_v:self.root_v + 6] = 0.0
         data.qvel[self.dadr] = 0.0
         data.ctrl[self.acts] = self.joints_for(STAND_HEIGHT)
-        self.command = Command()
+        self.command = BodyCommand()
         self._last_t = data.time
         mujoco.mj_forward(self.model, data)
 
@@ -156,8 +135,8 @@ class JointPoseController:
 def _make_controller(world: World, kind: str):
     if kind in ("auto", "locomotion"):
         try:
-            from .locomotion import BodyCommand, LocomotionController
-            return LocomotionController(world.model, world.data, prefix=world.prefix), BodyCommand, "locomotion"
+            from .locomotion import LocomotionController
+            return LocomotionController(world.model, world.data, prefix=world.prefix), "locomotion"
         except Exception as exc:
             if kind == "locomotion":
                 raise
@@ -165,7 +144,7 @@ def _make_controller(world: World, kind: str):
                         type(exc).__name__, exc)
     if kind not in ("auto", "locomotion", "pd"):
         raise ValueError(f"controller must be auto, locomotion or pd, got {kind!r}")
-    return JointPoseController(world.model, world.data, prefix=world.prefix), Command, "pd"
+    return JointPoseController(world.model, world.data, prefix=world.prefix), "pd"
 
 
 class RobotBody:
@@ -175,8 +154,8 @@ class RobotBody:
         if not world.has_robot:
             raise ValueError("the world has no robot")
         self.world = world
-        self.ctl, self._cmd_type, self.controller = _make_controller(world, controller)
-        self.command = Command()
+        self.ctl, self.controller = _make_controller(world, controller)
+        self.command = BodyCommand()
         self._tray_done = False
         self.tray_speed = 0.0  # m/s, the tray rollers' surface speed applied at the last step
         m = world.model
@@ -186,13 +165,10 @@ class RobotBody:
 
     def set_command(self, vx: float = 0.0, vy: float = 0.0, wz: float = 0.0,
                     height: float | None = None, mode: str = "stand", tray: float = 0.0) -> None:
-        cmd = Command(float(vx), float(vy), float(wz), None if height is None else float(height), mode, float(tray))
+        cmd = BodyCommand(float(vx), float(vy), float(wz), None if height is None else float(height), mode, float(tray))
         if (cmd.mode, cmd.tray) != (self.command.mode, self.command.tray):
             self._tray_done = False
-        if self.controller == "locomotion":
-            self.ctl.set_command(self._cmd_type(cmd.vx, cmd.vy, cmd.wz, cmd.height, cmd.mode))
-        else:
-            self.ctl.set_command(cmd)
+        self.ctl.set_command(cmd)
         self.command = cmd
 
     def _tray_in_effect(self) -> float:
@@ -230,12 +206,12 @@ class RobotBody:
             # a firmware crash must not stop the world: hold the pose with joint PD instead
             log.exception("locomotion controller failed; holding the robot with the joint PD controller")
             w = self.world
-            self.ctl, self._cmd_type, self.controller = (JointPoseController(w.model, w.data, prefix=w.prefix),
-                                                         Command, "pd")
+            self.ctl, self.controller = JointPoseController(w.model, w.data, prefix=w.prefix), "pd"
             x, y, z = (float(v) for v in w.data.xpos[w.trunk])
             self.ctl.ground = w.surface_below(x, y, z)[0]
             self.ctl.height = z - self.ctl.ground
-            self.ctl.set_command(Command(mode="lie" if self.command.mode == "lie" else "stand"))
+            self.ctl.set_command(BodyCommand(mode="lie" if self.command.mode == "lie" else "stand",
+                                             tray=self.command.tray))
             self.ctl.step()
 
     def reset(self, x: float | None = None, y: float | None = None, yaw: float | None = None) -> None:
@@ -249,7 +225,7 @@ class RobotBody:
             gy = float(pos[1]) if y is None else y
             ground, _ = self.world.surface_below(gx, gy, float(pos[2]) + 2.0)
             self.ctl.reset_pose(data, x=x, y=y, yaw=yaw, ground=ground)
-        self.command = Command()
+        self.command = BodyCommand()
 
     # ---------------------------------------------------------------- detected state
     def trunk_pose(self) -> tuple[np.ndarray, np.ndarray]:

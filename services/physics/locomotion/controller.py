@@ -58,21 +58,18 @@ commands raise ValueError when the BodyCommand is built and change nothing.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from ..command import MAX_HEIGHT, MIN_HEIGHT, BodyCommand
 from .gait import STAIR_TROT, TROT, GaitPattern, PhaseClock
 from .kinematics import JOINTS, LEGS, ROBOT_XML, LegKinematics
 from .swing import swing_point
 from .terrain import HeightMap
 
-MODES = ("walk", "stand", "lie")
-
 STAND_HEIGHT = 0.38  # m, trunk centre above the ground when standing
-MIN_HEIGHT, MAX_HEIGHT = 0.28, 0.42  # m, range of commanded heights in walk/stand
 TRAY_ABOVE_TRUNK = 0.06  # m, tray top surface above the trunk centre (quadruped.xml)
 DOCK_TRAY_HEIGHT = 0.26  # m, tray top above the ground in the docking (lie) posture
 LIE_HEIGHT = DOCK_TRAY_HEIGHT - TRAY_ABOVE_TRUNK  # m, trunk centre when lying
@@ -93,26 +90,6 @@ CATCH_SPEED = 0.12  # m/s of unintended trunk speed that makes a standing robot 
 ROUGH = 0.035  # m, terrain height spread that selects the stair gait
 NOMINAL_FEET = np.array([[0.24, 0.134], [0.24, -0.134], [-0.24, 0.134], [-0.24, -0.134]])
 FOLDED = np.array([0.0, 1.2, -2.5])  # joint targets after a fall (limbs tucked in)
-
-
-@dataclass(frozen=True)
-class BodyCommand:
-    vx: float = 0.0
-    vy: float = 0.0
-    wz: float = 0.0
-    height: float | None = None
-    mode: str = "stand"
-
-    def __post_init__(self):
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        for name in ("vx", "vy", "wz"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{name} must be a finite number, got {value!r}")
-        if self.height is not None:
-            if not isinstance(self.height, (int, float)) or not MIN_HEIGHT <= self.height <= MAX_HEIGHT:
-                raise ValueError(f"height must be None or in [{MIN_HEIGHT}, {MAX_HEIGHT}] m, got {self.height!r}")
 
 
 def _rz(yaw: float) -> np.ndarray:
