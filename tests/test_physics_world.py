@@ -367,6 +367,19 @@ def test_knocked_box_is_reported_on_the_floor(sim):
     assert not st["box_on_belt"] and st["box_z"] < 0.3
     # the fault is over: nothing pushes the box any more
     assert not sim.faults.active and not sim.data.xfrc_applied[sim.world.box_body].any()
+    # a box on the floor cannot be knocked off the belt again: refused, with where it is
+    with pytest.raises(ValueError, match="no box on the belt to knock: the box is on the floor"):
+        sim.faults.inject("knock_box")
+    assert not sim.faults.active
+
+
+def test_a_box_on_the_robots_tray_cannot_be_knocked(sim):
+    """knock_box is the belt's failure (box dropped), not a way to throw the box off the robot."""
+    _dock_and_receive(sim, tray=0.3)
+    assert sim.body.box_on_tray()
+    with pytest.raises(ValueError, match="no box on the belt to knock: the box is on the robot's tray"):
+        sim.faults.inject("knock_box")
+    assert not sim.faults.active
 
 
 def test_pushed_robot_falls_is_reported_and_reset_recovers_it(sim):

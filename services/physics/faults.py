@@ -3,12 +3,16 @@
 Each fault is an external force (and torque) on one body for a short time, applied
 through `data.xfrc_applied` before each step; the consequences (a fall, a box on the
 floor) are left to the physics and detected like any other.
+
+A knock needs a box on the belt (refused otherwise, with where the box is): it is the
+paper's "box dropped" failure of the belt, not a way to throw a box off the robot's tray.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -35,10 +39,12 @@ class ActiveFault:
 
 
 class FaultInjector:
-    def __init__(self, world: World):
+    def __init__(self, world: World, box_state: Callable[[], dict] | None = None):
         self.world = world
         self.active: list[ActiveFault] = []
         self._touched: set[int] = set()
+        #: where the box is, from the conveyor's sensing (`Conveyor.box_state`); None: not checked
+        self.box_state = box_state
 
     def inject(self, kind: str, force: float | None = None, direction: float | None = None,
                duration: float | None = None) -> ActiveFault:
@@ -64,6 +70,12 @@ class FaultInjector:
         else:
             if not w.has_box:
                 raise ValueError("the world has no box to knock")
+            st = self.box_state() if self.box_state is not None else None
+            if st is not None and not st.get("box_on_belt"):
+                where = ("on the floor" if st.get("box_on_floor") else "on the robot's tray" if st.get("box_touches_robot")
+                         else "off the belt")
+                raise ValueError(f"no box on the belt to knock: the box is {where} at "
+                                 f"({st['box_x']:.2f}, {st['box_y']:.2f}, {st['box_z']:.2f})")
             body = w.box_body
             if direction is None:
                 direction = math.pi / 2 if w.belt_y < 0 else -math.pi / 2  # away from the wall

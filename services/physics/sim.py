@@ -21,7 +21,7 @@ class Simulation:
         self.model, self.data = self.world.model, self.world.data
         self.body = RobotBody(self.world, controller=controller)
         self.conveyor = Conveyor(self.world, conveyor_id)
-        self.faults = FaultInjector(self.world)
+        self.faults = FaultInjector(self.world, box_state=self.conveyor.box_state)
         self._snap = None
         start = self.world.places["robot_start"]
         self.body.reset(*start.xy(), start.yaw)
