@@ -430,10 +430,11 @@ class Dock(RobotBehaviour):
     centimetres, so the approach aims `lead` m beyond the docking pose along its heading
     and lowers as soon as it is there.  A lowered pose more than `tol` off the docking
     pose is a failed docking (reported as 0: standing up again next to the belt's end is
-    not safe).
+    not safe).  6 cm is what the powered tray takes: the 0.3 m box has 5 cm either way
+    along the 0.40 m tray, and the rollers seat it from 3 cm nearer the belt to 5 cm further.
     """
 
-    def __init__(self, kit: Kit, timeout_s: float = 60.0, tol: float = 0.10, lead: float = 0.03):
+    def __init__(self, kit: Kit, timeout_s: float = 60.0, tol: float = 0.06, lead: float = 0.03):
         super().__init__(kit)
         self.timeout_s, self.tol, self.lead = timeout_s, tol, lead
 
