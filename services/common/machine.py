@@ -59,6 +59,9 @@ from services.supervisor.client import SupervisorClient, SupervisorUnreachable
 
 log = logging.getLogger("overseer.machine")
 
+#: a status bigger than this goes out without its behaviour's `detail` (statuses stay small)
+MAX_STATUS_BYTES = 4096
+
 Want = int | tuple[int, dict] | None
 
 
@@ -746,6 +749,11 @@ class MachineRuntime:
             return
         self._last_status, self._last_status_at, self._last_activity = sig, mono, self.activity
         try:
-            self._status_pub.put(self.status().encode())
+            st = self.status()
+            raw = st.encode()
+            if len(raw) > MAX_STATUS_BYTES:
+                raw = st.model_copy(update={"detail": {"dropped": f"detail too large ({len(raw)} bytes of status > "
+                                                                  f"{MAX_STATUS_BYTES})"}}).encode()
+            self._status_pub.put(raw)
         except Exception as exc:
             log.debug("%s: status publication failed: %s", self.machine, exc)

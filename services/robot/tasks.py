@@ -44,6 +44,8 @@ log = logging.getLogger("overseer.robot")
 STANDING = 0.34  # m: trunk above the ground when the body counts as standing (stands at 0.38)
 LYING = 0.23  # m: trunk below this counts as lowered (docked trunk 0.20)
 STILL_V, STILL_W = 0.06, 0.12  # m/s, rad/s: the body counts as at rest below these
+PATH_POINTS = 64  # most points of the followed path in a status (under 1 KiB of JSON)
+PATH_TOL = 0.02  # m: how far the published path may stray from the followed one
 
 
 @dataclass
@@ -112,6 +114,41 @@ class Kit:
 
 def _pose(r: BodyReading) -> dict[str, float]:
     return {"x": round(r.x, 3), "y": round(r.y, 3), "yaw": round(r.yaw, 3)}
+
+
+def status_path(points, most: int = PATH_POINTS, tol: float = PATH_TOL) -> list[list[float]]:
+    """The followed path as a status carries it: [[x, y], ...] rounded to the centimetre,
+    simplified (Douglas-Peucker, `tol` m; the tolerance doubles until at most `most`
+    points remain) so that a viewer can draw it from a status of a few hundred bytes."""
+    pts = [(float(p[0]), float(p[1])) for p in points]
+    while True:
+        keep = _simplify(pts, tol)
+        if len(keep) <= most:
+            return [[round(x, 2), round(y, 2)] for x, y in keep]
+        tol *= 2.0
+
+
+def _simplify(pts: list[tuple[float, float]], tol: float) -> list[tuple[float, float]]:
+    if len(pts) <= 2:
+        return list(pts)
+    keep = [False] * len(pts)
+    keep[0] = keep[-1] = True
+    stack = [(0, len(pts) - 1)]
+    while stack:
+        i, j = stack.pop()
+        (ax, ay), (bx, by) = pts[i], pts[j]
+        dx, dy = bx - ax, by - ay
+        norm = math.hypot(dx, dy)
+        far, k_far = -1.0, -1
+        for k in range(i + 1, j):
+            px, py = pts[k]
+            d = abs(dx * (py - ay) - dy * (px - ax)) / norm if norm > 1e-9 else math.hypot(px - ax, py - ay)
+            if d > far:
+                far, k_far = d, k
+        if far > tol:
+            keep[k_far] = True
+            stack += [(i, k_far), (k_far, j)]
+    return [p for p, k in zip(pts, keep) if k]
 
 
 def at_rest(r: BodyReading) -> bool:
@@ -261,6 +298,7 @@ class Walk(RobotBehaviour):
             wps = [(w.x, w.y, w.z, w.yaw) for w in reply.waypoints]
             self.tracker = PurePursuit(wps, speed=cfg.speed, stair_speed=cfg.stair_speed,
                                        final_yaw=self.goal[2])
+            self.path = status_path(self.tracker.pts)
             self.best = (self.tracker.remaining(r.x, r.y), now)
             log.info("path: %d waypoints, %.2f m", len(wps), reply.length)
             return None
@@ -281,8 +319,10 @@ class Walk(RobotBehaviour):
     def detail(self) -> dict[str, Any]:
         d = super().detail()
         d["goal"] = [round(v, 3) if v is not None else None for v in self.goal]
-        if self.tracker is not None and self.body.reading is not None:
-            d["remaining_m"] = round(self.tracker.remaining(self.body.reading.x, self.body.reading.y), 2)
+        if self.tracker is not None:
+            d["path"] = self.path  # what is followed now (a new plan replaces it)
+            if self.body.reading is not None:
+                d["remaining_m"] = round(self.tracker.remaining(self.body.reading.x, self.body.reading.y), 2)
         return d
 
 

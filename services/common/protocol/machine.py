@@ -82,7 +82,11 @@ class MachineStatus(Message):
     supervisor_seq: int = Field(ge=0, description="the newest supervisor journal position this machine knows")
     submissions: int = Field(ge=0, description="submissions sent since the process started (incl. retries)")
     activity: str = Field(default="", description="what the state's behaviour is doing, in words")
-    detail: dict[str, Any] = Field(default_factory=dict, description="behaviour-specific figures (pose, progress)")
+    detail: dict[str, Any] = Field(
+        default_factory=dict,
+        description="behaviour-specific figures (pose, progress); a walking robot task adds `goal` and `path`, "
+                    "the path it follows now as [[x, y], ...] (world frame, m, rounded to cm, at most 64 points); "
+                    "dropped (`{\"dropped\": why}`) if the status would exceed 4 KiB")
 
 
 MESSAGES = [MachineCommand, MachineCommandReply, MachineStatus]
