@@ -10,7 +10,10 @@ One run, all on one loopback router started here, every party its own process:
 3. sustained decisions/s: K machine processes of the benchmark cell
    (models/bench_line.toml: independent stations the supervisor always grants in turn)
    submit concurrently, each keeping a window of requests in flight, for S seconds;
-   afterwards the journal is read back to check every acknowledged decision is in it.
+   afterwards the journal is read back to check every acknowledged decision is in it;
+4. the disk's floor, interleaved with (1) and (2): one WAL-frame-sized write + fdatasync
+   on a file written ahead (as the journal's preallocated WAL), in the journal's folder --
+   a durable grant cannot be faster than raw RTT + this.
 
 Targets (issue 4): p99 <= 2 ms; p50 <= 1.5 x raw RTT; >= 5,000 decisions/s durable.
 Latencies are printed in ms; the samples go to --out as JSON if given.
@@ -167,6 +170,31 @@ class Procs:
                     p.wait()
 
 
+class SyncFloor:
+    """fdatasync of one overwritten 4 KiB WAL frame in a file written ahead: what the
+    journal's commit pays at least (measured next to the journal, on the same disk)."""
+
+    FRAME = 4096 + 24
+
+    def __init__(self, folder: str, frames: int = 256):
+        self.path = os.path.join(folder, "sync-floor.dat")
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.write(self.fd, bytes(self.FRAME * frames))
+        os.fsync(self.fd)
+        self.frames, self.i, self.block = frames, 0, os.urandom(self.FRAME)
+
+    def one(self) -> float:
+        t = time.perf_counter()
+        os.pwrite(self.fd, self.block, (self.i % self.frames) * self.FRAME)
+        os.fdatasync(self.fd)
+        self.i += 1
+        return (time.perf_counter() - t) * 1e3
+
+    def close(self) -> None:
+        os.close(self.fd)
+        os.unlink(self.path)
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process (all its threads), from /proc."""
     try:
@@ -260,7 +288,7 @@ def main(argv=None) -> int:
         sup = SupervisorProcess(endpoint, paper_journal, cell="bench", model="paper",
                                 extra=["--rate-limit", "0"])
         sups.append(sup)
-        raw, grant = [], []
+        raw, grant, sync = [], [], []
         with open_session(BusOptions(connect=[endpoint])) as s:
             sup.wait_ready(s)
             echo_q = s.declare_querier(ECHO_KEY, timeout=5, express=True,
@@ -300,11 +328,14 @@ def main(argv=None) -> int:
                 one_grant()
             blocks = 10
             per = max(1, args.n // blocks)
+            floor = SyncFloor(workdir)
             for b in range(blocks):
                 raw += [one_raw() for _ in range(per)]
                 grant += [one_grant() for _ in range(per)]
+                sync += [floor.one() for _ in range(max(1, per // 4))]
                 print(f"  latency block {b + 1}/{blocks}: raw p50 {pct(raw[-per:], 50):.3f} ms, "
                       f"grant p50 {pct(grant[-per:], 50):.3f} ms", flush=True)
+            floor.close()
             st = client.state()
             client.close()
             for q in [echo_q, *queriers.values()]:
@@ -313,7 +344,7 @@ def main(argv=None) -> int:
         paper_stats = _journal_stats(sup.output())
         durable_paper = journal_count(paper_journal)
         expected_paper = 50 + blocks * per
-        results["latency"] = {"raw": raw, "grant": grant}
+        results["latency"] = {"raw": raw, "grant": grant, "fdatasync": sync}
 
         # ---- phase 3: sustained throughput from concurrent machines
         line_journal = os.path.join(workdir, "bench_line.sqlite")
@@ -362,6 +393,10 @@ def main(argv=None) -> int:
           f"max {g_max:.3f}   (mean {statistics.fmean(grant):.3f})")
     print(f"  decision overhead          p50 {g_p50 - raw_p50:+.3f} ms over the raw RTT "
           f"(journal commit with fsync, decode, decide, reply)")
+    s_p50 = pct(sync, 50)
+    print(f"  disk floor                 fdatasync of an overwritten WAL frame p50 {s_p50:.3f} ms   "
+          f"p99 {pct(sync, 99):.3f}; raw RTT + fdatasync = {raw_p50 + s_p50:.3f} ms = "
+          f"{(raw_p50 + s_p50) / raw_p50:.2f} x raw RTT (the least a durable grant can take)")
     print(f"  sustained decisions/s      {rate:,.0f}   ({accepted} accepted, {denied} not accepted, "
           f"{span:.2f} s; per machine " + ", ".join(f"{o['machine']} {o['accepted'] / o['elapsed']:,.0f}/s"
                                                    for o in outs) + ")")
