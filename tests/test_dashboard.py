@@ -122,6 +122,13 @@ BAD = [
     ("get", "/api/log?after=ten", {}, 400, "after must be an integer"),
     ("get", "/api/events?after=x", {}, 400, "after must be an integer"),
     ("get", "/api/snapshot.png", {}, 503, "physics service is not running"),
+    ("post", "/api/deliver", {"json": {"operator": "o" * 65}}, 422, "operator: String should have at most 64"),
+    ("post", "/api/reset-scene", {"json": {"site": "dock"}}, 422, "site: Extra inputs"),
+    ("post", "/api/reset-scene", {}, 503, "the physics service is not running"),
+    ("get", "/api/reset-scene", {}, 405, "GET is not allowed"),
+    ("post", "/api/supervisor-reset", {"json": {"reason": "r" * 1001}}, 422, "reason: String should have at most 1000"),
+    ("post", "/api/supervisor-reset", {"json": {"reason": 5}}, 422, "reason: Input should be a valid string"),
+    ("post", "/api/supervisor-reset", {}, 409, "the supervisor is running: a reset is for leaving halted mode"),
 ]
 
 
@@ -208,15 +215,68 @@ def test_halted_supervisor_is_shown_with_its_reason_and_refuses_the_buttons(cell
     for action in ("deliver", "ack"):
         assert v["actions"][action]["enabled"] is False
     assert "halted" in v["actions"]["deliver"]["reason"] and "overseer supervisor reset" in v["actions"]["deliver"]["reason"]
+    # the reset button is for exactly this; the scene cannot be reset without a physics service
+    assert v["actions"]["supervisor_reset"]["enabled"] is True
+    assert v["actions"]["scene"] == {"enabled": False, "reason": "the physics service is not running (a real "
+                                     "cell's scene is put back by hand)"}
     r = dash.http.post("/api/deliver", json={})
     assert r.status_code == 409 and "halted" in r.json()["error"]
     halt = [e for e in dash.http.get("/api/log").json()["entries"] if e["kind"] == "halt"]
     assert halt and halt[-1]["machine"] == "conveyor" and halt[-1]["mode"] == "halted"
-    assert client.reset("test: box put back").accepted
+    seq = client.state().seq
+    r = dash.http.post("/api/supervisor-reset", json={"reason": "  test: box put back  ", "operator": "tester"})
+    assert r.status_code == 200, r.text
+    assert r.json()["accepted"] and "reset by tester: test: box put back" in r.json()["reason"]
+    reset = client.log(since=seq)
+    assert [(e.kind, e.machine) for e in reset] == [("reset", "operator")] and reset[0].mode == "running"
     v = wait(lambda: (lambda v: v if v["supervisor"]["state"]["mode"] == "running" else None)(dash.view()), 5,
              what="running again")
+    assert v["actions"]["supervisor_reset"]["enabled"] is False
+    r = dash.http.post("/api/supervisor-reset", json={})  # a second one: not halted any more, refused
+    assert r.status_code == 409 and "supervisor is running" in r.json()["error"]
+    assert client.state().seq == seq + 1
     assert [e["kind"] for e in dash.http.get("/api/log").json()["entries"] if e["kind"] in ("halt", "reset")][-2:] == \
         ["halt", "reset"]
+
+
+def test_the_map_shows_the_path_a_machine_says_it_follows(cell):
+    """The path comes from the walking task's MachineStatus (detail.path), published here
+    from a session of the test as the machine would; a status without a path ends it;
+    a malformed path is not passed on to the page."""
+    from services.common import keys
+    from services.common.protocol.machine import MachineStatus
+
+    dash, session = cell["dash"], cell["session"]
+    pub = session.declare_publisher(keys.machine_status("paper", "first_task"))
+
+    def status(state_name: str, **detail) -> None:
+        pub.put(MachineStatus(machine="first_task", state=1 if state_name == "Walking" else 0, state_name=state_name,
+                              since=10.0, t=12.0, link="ok", seq=1, supervisor_seq=1, submissions=1,
+                              activity=f"test {state_name} {sorted(detail)}", detail=detail).encode())
+
+    path = [[-3.0, -1.5], [-1.0, -2.5], [0.64, -3.6]]
+    try:
+        status("Walking", goal=[0.64, -3.6, None], path=path, remaining_m=4.1, x=-3.0, y=-1.5, yaw=0.0)
+        v = wait(lambda: (lambda v: v if v["path"] and v["path"]["active"] else None)(dash.view()), 5,
+                 what="the path on the dashboard")
+        p = v["path"]
+        assert (p["machine"], p["state_name"], p["waypoints"], p["goal"], p["remaining_m"]) == \
+            ("first_task", "Walking", path, [0.64, -3.6, None], 4.1)
+        # malformed: not passed on; what the machine follows is unknown now, the old path is shown as ended
+        status("Walking", goal=[0.64, -3.6, None], path=[[0, 0], ["x", 1]])
+        status("Walking", goal=[0.64, -3.6, None], path=[[0, 0], [float("nan"), 1]])
+        v = wait(lambda: (lambda v: v if not v["path"]["active"] else None)(dash.view()), 5, what="the path ended")
+        assert v["path"]["waypoints"] == path and v["path"]["ended_in"] == "Walking"
+        status("Walking", goal=[0.64, -3.6, None], path=path[1:])  # a new plan (from where it stands)
+        v = wait(lambda: (lambda v: v if v["path"]["active"] else None)(dash.view()), 5, what="the new path")
+        assert v["path"]["waypoints"] == path[1:]
+        status("Docking", phase="approach")  # left Walking: the path is the last one followed
+        v = wait(lambda: (lambda v: v if not v["path"]["active"] else None)(dash.view()), 5, what="the path ended")
+        assert v["path"]["waypoints"] == path[1:] and v["path"]["ended_in"] == "Docking"
+        assert len(json.dumps(v)) < 64 * 1024
+    finally:
+        status("Idle")
+        pub.undeclare()
 
 
 def test_deliver_and_ack_through_the_real_robot_services(cell):

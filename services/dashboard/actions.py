@@ -1,4 +1,5 @@
-"""The operator's buttons: start a delivery, acknowledge an error.
+"""The operator's buttons: start a delivery, acknowledge an error, reset the scene, reset
+a halted supervisor.
 
 `availability` says, from the same view the page shows, whether the supervisor (and the
 machines) would take the action now and, if not, why: the page disables the button and
@@ -6,6 +7,12 @@ shows the reason.  `deliver` and `ack` check again against a fresh supervisor st
 (the page may be stale) and do what `overseer deliver` / `overseer ack` do, returning
 an `Outcome` whose HTTP status tells a refusal (409), a missing service (503) and a
 bad request (400/404) apart.
+
+`reset_scene` puts the simulated cell's things back (the physics service's
+`sim/reset_robot` to the robot's start site, then `sim/spawn_box`); it leaves the
+supervisor alone, and is refused while a machine works (it would pull the robot or the
+box from under it).  `supervisor_reset` is `overseer supervisor reset`: only for a
+halted supervisor, as that command is meant.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ if TYPE_CHECKING:
     from services.dashboard.view import CellView
 
 FAIL = "Fail"
+START_SITE = "robot_start"  # where a scene reset stands the robot
 
 
 @dataclass
@@ -105,23 +113,59 @@ def ack_refusal(view: "CellView", sup: dict | None, alive: dict[str, bool]) -> s
     return ""
 
 
+def scene_refusal(view: "CellView", sup: dict | None, alive: dict[str, bool]) -> str:
+    """Why the scene cannot be reset now ('' if it can): only with no machine at work."""
+    if not alive.get("physics"):
+        return "the physics service is not running (a real cell's scene is put back by hand)"
+    if sup is None:
+        return "the supervisor's state is unknown"
+    if sup["mode"] == "halted":
+        return ""  # every machine is held still
+    initial = {m: a.initial for m, a in view.model.machines.items()}
+    working = [f"{m} {sup['machine_states'][m]}" for m, n in sup["machines"].items()
+               if n != initial.get(m) and sup["machine_states"].get(m) != FAIL]
+    if working:
+        return (f"a machine is at work ({', '.join(working)}): resetting the scene would move the robot or the box "
+                "from under it; wait for the delivery to end or a machine to fail")
+    if sup["state"] != view.model.supervisor().initial and not ack_targets(sup):
+        return (f"a delivery is under way (supervisor state {sup['state']}: {_machines_text(sup)}; another machine "
+                "still has to act): resetting the scene now would leave it stranded")
+    return ""
+
+
+def supervisor_reset_refusal(view: "CellView", sup: dict | None) -> str:
+    if sup is None:
+        return "the supervisor's state is unknown"
+    if sup["mode"] != "halted":
+        return ("the supervisor is running: a reset is for leaving halted mode (`overseer supervisor reset`); "
+                "a failed machine is acknowledged instead")
+    return ""
+
+
 def availability(view: "CellView", v: dict) -> dict[str, dict]:
-    """{'deliver': {'enabled', 'reason'}, 'ack': {...}} for the view `v` the page gets."""
+    """{'deliver': {'enabled', 'reason'}, 'ack', 'scene', 'supervisor_reset'} for the view `v` the page gets."""
+    names = ("deliver", "ack", "scene", "supervisor_reset")
     if v["bus"]["state"] != "ok":
         why = f"the bus is unreachable ({v['bus']['error'] or 'connecting'})"
-        return {"deliver": {"enabled": False, "reason": why}, "ack": {"enabled": False, "reason": why}}
+        return {n: {"enabled": False, "reason": why} for n in names}
     if not v["supervisor"]["reachable"]:
         why = f"the supervisor is unreachable: {v['supervisor']['error']}"
-        return {"deliver": {"enabled": False, "reason": why}, "ack": {"enabled": False, "reason": why}}
+        return {n: {"enabled": False, "reason": why} for n in names}
     sup = v["supervisor"]["state"]
     d = deliver_refusal(view, sup, v["services"])
     a = ack_refusal(view, sup, v["services"])
+    sc = scene_refusal(view, sup, v["services"])
+    r = supervisor_reset_refusal(view, sup)
     start = start_event(view)
     return {
         "deliver": {"enabled": not d, "reason": d or f"sends `deliver` to {start[1]}, which then asks for "
                     f"{view.model.event_label(start[0])}" if start else d},
         "ack": {"enabled": not a, "reason": a or f"tells {', '.join(ack_targets(sup))} that the error is cleared",
                 "machines": ack_targets(sup)},
+        "scene": {"enabled": not sc, "reason": sc or f"stands the robot up at {START_SITE} and puts a new box on "
+                  "the belt (physics service); the supervisor is not touched"},
+        "supervisor_reset": {"enabled": not r, "reason": r or "the supervisor and every machine back to their initial "
+                             "state (`overseer supervisor reset`): first put the cell back there (reset the scene)"},
     }
 
 
@@ -204,3 +248,48 @@ def _noted(view: "CellView", action: str, out: Outcome) -> Outcome:
     view.note("action" if out.status == 200 else "denied", "operator",
               f"{action} {'accepted' if out.status == 200 else 'refused'}", out.reason)
     return out
+
+
+def reset_scene(view: "CellView", operator: str = "dashboard") -> Outcome:
+    """The robot stood up at its start site, then a new box on the belt (the old one goes)."""
+    from services.common.protocol.physics import ResetRobotRequest, SpawnBoxRequest
+    from services.dashboard.view import Unavailable
+
+    sup, bad = _fresh(view)
+    if bad is not None:
+        return _noted(view, "scene reset", bad)
+    why = scene_refusal(view, sup, view.services())
+    if why:
+        return _noted(view, "scene reset", Outcome(503 if "not running" in why else 409, why))
+    done = []
+    try:
+        for name, msg, what in (("reset_robot", ResetRobotRequest(site=START_SITE), f"robot stood up at {START_SITE}"),
+                                ("spawn_box", SpawnBoxRequest(), "a new box on the belt")):
+            r = view.sim_request(name, msg)
+            if not r.ok:
+                prefix = f"{'; '.join(done)}; but " if done else ""
+                return _noted(view, "scene reset", Outcome(409, f"{prefix}physics refused {name}: {r.reason}"))
+            done.append(what)
+    except Unavailable as exc:
+        prefix = f"{'; '.join(done)}; but " if done else ""
+        return _noted(view, "scene reset", Outcome(503, prefix + str(exc)))
+    return _noted(view, "scene reset", Outcome(200, f"{'; '.join(done)} (by {operator})"))
+
+
+def supervisor_reset(view: "CellView", reason: str = "", operator: str = "dashboard") -> Outcome:
+    """`overseer supervisor reset` from the page: refused unless the supervisor is halted."""
+    from services.dashboard.view import Unavailable
+
+    sup, bad = _fresh(view)
+    if bad is not None:
+        return _noted(view, "supervisor reset", bad)
+    why = supervisor_reset_refusal(view, sup)
+    if why:
+        return _noted(view, "supervisor reset", Outcome(409, why))
+    try:
+        r = view.supervisor_reset(reason, operator)
+    except Unavailable as exc:
+        return _noted(view, "supervisor reset", Outcome(503, str(exc)))
+    if not r.accepted:
+        return _noted(view, "supervisor reset", Outcome(409, f"the supervisor refused: {r.reason}"))
+    return _noted(view, "supervisor reset", Outcome(200, f"{r.reason}: supervisor state {r.state}, {r.mode}"))

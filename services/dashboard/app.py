@@ -10,6 +10,8 @@
     GET  /api/floorplan.png    the traversability map (world extent in /api/view)
     POST /api/deliver          start a delivery; body {} or {"first_goal": {"x","y","yaw"?}, ...}
     POST /api/ack              acknowledge an error; body {} or {"machine": "first_task"}
+    POST /api/reset-scene      robot stood up at its start, a new box on the belt (physics); body {}
+    POST /api/supervisor-reset `overseer supervisor reset` of a halted supervisor; body {} or {"reason": "..."}
 
 Every error is JSON `{"error": reason}`: 400 unreadable body, 404 unknown path or
 machine, 405 wrong method, 409 the supervisor/machine would refuse now, 413 body too
@@ -25,7 +27,7 @@ import threading
 import time
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
@@ -48,13 +50,24 @@ class DeliverBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
     first_goal: Goal | None = None
     second_goal: Goal | None = None
-    operator: str = "dashboard"
+    operator: str = Field(default="dashboard", max_length=64)
 
 
 class AckBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
     machine: str | None = None
-    operator: str = "dashboard"
+    operator: str = Field(default="dashboard", max_length=64)
+
+
+class SceneBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    operator: str = Field(default="dashboard", max_length=64)
+
+
+class ResetBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    reason: str = Field(default="", max_length=1000)
+    operator: str = Field(default="dashboard", max_length=64)
 
 
 class BadRequest(Exception):
@@ -177,6 +190,16 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
         out = await run_in_threadpool(actions.ack, view, body.machine, body.operator)
         return JSONResponse(out.body(), status_code=out.status)
 
+    async def api_reset_scene(request: Request) -> Response:
+        body = await _body(request, SceneBody)
+        out = await run_in_threadpool(actions.reset_scene, view, body.operator)
+        return JSONResponse(out.body(), status_code=out.status)
+
+    async def api_supervisor_reset(request: Request) -> Response:
+        body = await _body(request, ResetBody)
+        out = await run_in_threadpool(actions.supervisor_reset, view, body.reason.strip(), body.operator)
+        return JSONResponse(out.body(), status_code=out.status)
+
     async def on_bad_request(request: Request, exc: BadRequest) -> Response:
         return error(exc.status, exc.reason)
 
@@ -195,6 +218,8 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
         Route("/api/floorplan.png", api_floorplan),
         Route("/api/deliver", api_deliver, methods=["POST"]),
         Route("/api/ack", api_ack, methods=["POST"]),
+        Route("/api/reset-scene", api_reset_scene, methods=["POST"]),
+        Route("/api/supervisor-reset", api_supervisor_reset, methods=["POST"]),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
     return Starlette(routes=routes, exception_handlers={BadRequest: on_bad_request, HTTPException: on_http})

@@ -4,7 +4,9 @@
 and keeps retrying while the router is down (the page then says "unreachable" instead
 of the server failing), subscribes to everything the page shows, polls what is only
 queryable (the supervisor's state as a reachability check, the physics snapshot), and
-turns it all into one JSON-able `view()` plus a numbered event log.  Every part of the
+turns it all into one JSON-able `view()` plus a numbered event log.  The path on the map
+is the one a walking robot task says it follows (`MachineStatus.detail["path"]`), and the
+trail is where the body has actually been.  Every part of the
 view says where it comes from and when it was last heard, so a stale value is never
 shown as live.
 """
@@ -12,6 +14,7 @@ shown as live.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -23,11 +26,10 @@ import zenoh
 from des.model import Cell
 from services.common import keys
 from services.common.protocol.machine import MachineCommand, MachineCommandReply, MachineStatus
-from services.common.protocol.physics import BodyState, SimClock, SnapshotRequest
-from services.common.protocol.planner import PlanReply, PlanRequest, Pose2
-from services.common.protocol.supervisor import LogEntry, LogPage, SupervisorState
+from services.common.protocol.physics import BodyState, SimClock, SimReply, SnapshotRequest
+from services.common.protocol.supervisor import AdminReply, AdminRequest, LogEntry, LogPage, SupervisorState
 from services.common.session import BusOptions
-from services.common.wire import WireError, to_bytes
+from services.common.wire import Message, WireError, to_bytes
 
 log = logging.getLogger("overseer.dashboard")
 
@@ -35,6 +37,8 @@ log = logging.getLogger("overseer.dashboard")
 SERVICES = ("supervisor", "physics", "planner", "first_task", "conveyor", "second_task", "dashboard")
 LOG_KEEP = 500
 STATUS_STALE_S = 5.0  # machines publish at least once a second
+PATH_MAX = 200  # points of a machine's published path the page draws (machines send at most 64)
+TRAIL_KEEP, TRAIL_STEP, TRAIL_JUMP = 200, 0.1, 1.0  # points, m between points, m that is a teleport (reset)
 
 
 class Unavailable(RuntimeError):
@@ -89,8 +93,8 @@ class CellView:
         self.body_heard = 0.0
         self.snapshot: Snapshot | None = None
         self.snapshot_error = "no snapshot yet"
-        self.plan: dict | None = None
-        self._planned_for: tuple | None = None
+        self.path: dict | None = None  # the path a robot task follows (or last followed)
+        self.trail: deque[list[float]] = deque(maxlen=TRAIL_KEEP)  # where the body has been
         # log
         self.entries: deque[dict] = deque(maxlen=LOG_KEEP)
         self._next_id = 1
@@ -141,7 +145,6 @@ class CellView:
             if due is not None and now >= due and upto > self._journal_seen:
                 self._backfill(upto)
                 self._changed()
-            self._maybe_plan()
             self._stop.wait(0.1)
         snapshots.join(timeout=12)
 
@@ -314,8 +317,26 @@ class CellView:
                               "reason": waiting, "wall": time.time(), "sim_t": self._sim_time(st.t),
                               "source": "machine status"})
             self._last_waiting[m] = waiting
-        if old is None or _status_sig(old) != _status_sig(d):
+            path_changed = self._take_path(m, d)
+        if old is None or _status_sig(old) != _status_sig(d) or path_changed:
             self._changed()
+
+    def _take_path(self, m: str, d: dict) -> bool:
+        """Keep the path machine `m` says it follows; a status without one ends it (kept, as
+        the last followed path, until another walk begins).  True if the page should redraw."""
+        wps = _waypoints(d.get("detail", {}).get("path"))
+        old = self.path
+        if wps:
+            goal = d["detail"].get("goal")
+            new = {"machine": m, "state_name": d["state_name"], "since": d["since"], "waypoints": wps,
+                   "goal": goal if isinstance(goal, list) else None, "active": True,
+                   "remaining_m": d["detail"].get("remaining_m"), "heard": time.time()}
+            self.path = new
+            return old is None or not old["active"] or old["waypoints"] != wps or old["machine"] != m
+        if old is not None and old["machine"] == m and old["active"]:
+            self.path = {**old, "active": False, "ended_in": d["state_name"]}
+            return True
+        return False
 
     def _on_clock(self, sample) -> None:
         try:
@@ -333,6 +354,12 @@ class CellView:
             return
         with self._lock:
             self.body, self.body_heard = b.model_dump(mode="json"), time.time()
+            last = self.trail[-1] if self.trail else None
+            step = math.hypot(b.x - last[0], b.y - last[1]) if last else math.inf
+            if step > TRAIL_JUMP:  # put somewhere else (a reset): a new trail
+                self.trail.clear()
+            if step >= TRAIL_STEP:
+                self.trail.append([round(b.x, 2), round(b.y, 2)])
 
     def _on_alive(self, sample) -> None:
         name = keys.last_segment(str(sample.key_expr))
@@ -433,51 +460,6 @@ class CellView:
         with self._lock:
             self.snapshot_error = err
 
-    def _maybe_plan(self) -> None:
-        """Ask the planner for the path of a walk that just began (machines do not publish theirs)."""
-        with self._lock:
-            walk = None
-            for m, st in self.status.items():
-                goal = st.get("detail", {}).get("goal")
-                if st.get("state_name") == "Walking" and goal and len(goal) >= 2:
-                    walk = (m, st["since"], tuple(goal))
-            body = dict(self.body) if self.body else None
-        if walk is None or walk == self._planned_for or "planner" not in self.alive:
-            return
-        start = body or {}
-        m_status = self.status.get(walk[0], {}).get("detail", {})
-        sx, sy, syaw = (start.get("x", m_status.get("x")), start.get("y", m_status.get("y")),
-                        start.get("yaw", m_status.get("yaw")))
-        if sx is None or sy is None:
-            return
-        self._planned_for = walk
-        goal = walk[2]
-        req = PlanRequest(start=Pose2(x=sx, y=sy, yaw=syaw), goal=Pose2(x=goal[0], y=goal[1],
-                          yaw=goal[2] if len(goal) > 2 else None), budget_s=2.0)
-        threading.Thread(target=self._plan, args=(walk, req), name="dashboard-plan", daemon=True).start()
-
-    def _plan(self, walk, req: PlanRequest) -> None:
-        s = self._session
-        if s is None:
-            return
-        out = {"machine": walk[0], "goal": list(walk[2]), "start": [req.start.x, req.start.y],
-               "wall": time.time(), "ok": False, "waypoints": [], "reason": "no reply from the planner"}
-        for _attempt in range(3):  # sampling-based: a hard walk may need another try
-            try:
-                for r in s.get(keys.planner_plan(self.cell), payload=req.encode(), timeout=15.0):
-                    raw = r.ok.payload if r.ok is not None else r.err.payload
-                    rep = PlanReply.decode(raw)
-                    out.update(ok=rep.ok, reason=rep.reason, length=rep.length,
-                               waypoints=[[round(w.x, 3), round(w.y, 3)] for w in rep.waypoints])
-                    break
-            except Exception as exc:
-                out["reason"] = f"plan query failed: {exc}"
-            if out["ok"] or not str(out["reason"]).startswith(("timeout", "busy")) or self._stop.is_set():
-                break
-        with self._lock:
-            self.plan = out
-        self._changed()
-
     def snapshot_problem(self) -> str:
         """Why there is no (fresh) snapshot, from what is known now ('' if there is one)."""
         with self._lock:
@@ -550,11 +532,23 @@ class CellView:
                 "snapshot": ({"wall": self.snapshot.wall, "sim_t": self.snapshot.sim_t,
                               "age": round(now - self.snapshot.wall, 1)} if self.snapshot else None),
                 "snapshot_error": self.snapshot_problem(),
-                "plan": self.plan,
+                "path": self._path_view(now),
+                "trail": list(self.trail),
                 "log_last": self._next_id - 1,
                 "viewers": self.viewers,
             }
         out["actions"] = availability(self, out)
+        return out
+
+    def _path_view(self, now: float) -> dict | None:
+        p = self.path
+        if p is None:
+            return None
+        heard = self.status_heard.get(p["machine"], 0.0)
+        out = {k: v for k, v in p.items() if k != "heard"}
+        if p["active"] and now - heard > STATUS_STALE_S:  # its machine went quiet: not known to be followed
+            out.update(active=False, ended_in="")
+        out["age"] = round(now - p["heard"], 1)
         return out
 
     # ------------------------------------------------------------------ commands
@@ -576,6 +570,49 @@ class CellView:
             raise Unavailable(f"{machine} answered with an error: {'; '.join(errors)}")
         raise Unavailable(f"{machine} does not answer on {key}: is its service running?")
 
+    def sim_request(self, name: str, msg: Message, timeout: float = 10.0) -> SimReply:
+        """Ask the physics service (`sim/{name}`); its refusal comes back as a SimReply with
+        ok=False and the reason.  Raises Unavailable when nobody answers."""
+        s = self._session
+        if s is None:
+            raise Unavailable(f"the bus is unreachable: {self.bus_error}")
+        key = keys.sim_query(self.cell, name)
+        try:
+            replies = list(s.get(key, payload=msg.encode(), timeout=timeout))
+        except Exception as exc:
+            raise Unavailable(f"the {name} query failed: {exc}") from None
+        for r in replies:
+            raw = r.ok.payload if r.ok is not None else r.err.payload
+            try:
+                return SimReply.decode(raw)
+            except WireError:
+                return SimReply(ok=False, reason=to_bytes(raw).decode(errors="replace")[:300])
+        raise Unavailable(f"the physics service does not answer on {key}: is it running?")
+
+    def supervisor_reset(self, reason: str, operator: str, timeout: float = 5.0) -> AdminReply:
+        """What `overseer supervisor reset` sends (the supervisor's admin queryable)."""
+        s = self._session
+        if s is None:
+            raise Unavailable(f"the bus is unreachable: {self.bus_error}")
+        key = keys.supervisor_admin(self.cell)
+        req = AdminRequest(action="reset", operator=operator, reason=reason)
+        errors = []
+        try:
+            for r in s.get(key, payload=req.encode(), timeout=timeout):
+                if r.ok is not None:
+                    try:
+                        return AdminReply.decode(r.ok.payload)
+                    except WireError as exc:
+                        raise Unavailable(f"the supervisor sent an unreadable reply: {exc}") from None
+                errors.append(to_bytes(r.err.payload).decode(errors="replace"))
+        except Unavailable:
+            raise
+        except Exception as exc:
+            raise Unavailable(f"the reset query failed: {exc}") from None
+        if errors:
+            raise Unavailable(f"the supervisor answered with an error: {'; '.join(errors)}")
+        raise Unavailable(f"the supervisor does not answer on {key}: is it running?")
+
     def fresh_state(self) -> SupervisorState:
         """The supervisor's state right now (a query, not the cached publication)."""
         with self._lock:
@@ -585,6 +622,22 @@ class CellView:
             if not self.sup_reachable or self.sup is None:
                 raise Unavailable(f"the supervisor does not answer: {self.sup_error}")
             return self.sup
+
+
+def _waypoints(path) -> list[list[float]]:
+    """A published path as [[x, y], ...] of finite numbers, or [] if it is not one (a
+    machine of another version, a bad peer): nothing unchecked reaches the page."""
+    if not isinstance(path, list) or not 2 <= len(path) <= PATH_MAX:
+        return []
+    out = []
+    for p in path:
+        if not (isinstance(p, (list, tuple)) and len(p) >= 2):
+            return []
+        x, y = p[0], p[1]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (x, y)):
+            return []
+        out.append([float(x), float(y)])
+    return out
 
 
 def _status_sig(d: dict) -> tuple:

@@ -173,12 +173,17 @@ function renderMachines(v) {
   }
 }
 
+const ACTIONS = [["deliver", "deliver"], ["ack", "ack"], ["scene", "scene"], ["supervisor_reset", "supreset"]];
+
 function renderActions(v) {
   const a = v.actions;
-  for (const [name, btn, why] of [["deliver", "btn-deliver", "why-deliver"], ["ack", "btn-ack", "why-ack"]]) {
-    $(btn).disabled = !a[name].enabled;
-    $(why).textContent = a[name].reason;
-    $(why).classList.toggle("refused", !a[name].enabled);
+  for (const [name, id] of ACTIONS) {
+    const on = a[name].enabled;
+    $(`btn-${id}`).disabled = !on;
+    $(`why-${id}`).textContent = a[name].reason;
+    $(`why-${id}`).classList.toggle("refused", !on);
+    const yes = $(`yes-${id}`);
+    if (yes) yes.disabled = !on;  // an open confirmation follows what the cell allows now
   }
 }
 
@@ -213,13 +218,24 @@ function renderFloor(v) {
       t.textContent = name.replace("_", " ");
       svg.append(t);
     }
-    svg.append(svgEl("polyline", { id: "plan-line", class: "plan", points: "" }));
+    svg.append(svgEl("polyline", { id: "trail-line", class: "trail", points: "" }));
+    svg.append(svgEl("polyline", { id: "path-line", class: "path", points: "" }));
+    svg.append(svgEl("circle", { id: "path-end", class: "path-end hidden", r: 0.1 }));
     const robot = svgEl("g", { id: "robot", class: "hidden" });
     robot.append(svgEl("circle", { r: 0.28, class: "robot" }), svgEl("line", { x1: 0, y1: 0, x2: 0.5, y2: 0, class: "heading" }));
     svg.append(robot);
   }
-  const plan = v.plan;
-  $("plan-line").setAttribute("points", plan && plan.ok ? plan.waypoints.map(([x, y]) => `${x},${-y}`).join(" ") : "");
+  const path = v.path;  // the path a robot task says it follows (or last followed)
+  const line = $("path-line");
+  line.setAttribute("points", path ? path.waypoints.map(([x, y]) => `${x},${-y}`).join(" ") : "");
+  line.classList.toggle("ended", !!path && !path.active);
+  line.dataset.machine = path ? path.machine : "";
+  const end = $("path-end");
+  if (path && path.active) {
+    const [ex, ey] = path.waypoints[path.waypoints.length - 1];
+    end.setAttribute("cx", ex); end.setAttribute("cy", -ey); end.classList.remove("hidden");
+  } else end.classList.add("hidden");
+  $("trail-line").setAttribute("points", (v.trail || []).map(([x, y]) => `${x},${-y}`).join(" "));
   const b = v.body;
   const robot = $("robot");
   if (b) {
@@ -227,7 +243,12 @@ function renderFloor(v) {
     robot.setAttribute("transform", `translate(${b.x} ${-b.y}) rotate(${(-b.yaw * 180) / Math.PI})`);
   } else robot.classList.add("hidden");
   let cap = "traversability map (colour: height; dark: cannot stand)";
-  if (plan) cap += plan.ok ? ` · path to (${plan.goal[0].toFixed(1)}, ${plan.goal[1].toFixed(1)}) for ${plan.machine}, ${plan.length.toFixed(1)} m (planned by the dashboard from the pose at the walk's start)` : ` · no path: ${plan.reason}`;
+  if (path) {
+    const to = path.goal ? ` to (${path.goal[0].toFixed(1)}, ${path.goal[1].toFixed(1)})` : "";
+    if (path.active) cap += ` · orange: the path ${path.machine} follows${to}${path.remaining_m !== null && path.remaining_m !== undefined ? `, ${path.remaining_m.toFixed(1)} m to go` : ""}`;
+    else cap += ` · dashed: the path ${path.machine} last followed${to}${path.ended_in ? ` (now ${path.ended_in})` : " (no status from it)"}`;
+  }
+  if (v.trail && v.trail.length > 1) cap += " · dotted: where the robot has been";
   if (b) cap += ` · robot at (${b.x.toFixed(2)}, ${b.y.toFixed(2)}) on the ${b.floor} floor${b.fallen ? " — FALLEN" : ""}`;
   $("plan-cap").textContent = cap;
 }
@@ -269,16 +290,22 @@ async function act(path, payload) {
   const res = $("op-result");
   res.className = "op-result pending";
   res.textContent = "sending…";
+  let r;
   try {
-    const r = await fetch(path, { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(payload || {}) });
-    const body = await r.json();
-    res.className = `op-result ${r.ok ? "good" : "bad"}`;
-    res.textContent = r.ok ? body.reason : `refused (${r.status}): ${body.error}`;
+    r = await fetch(path, { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(payload || {}) });
   } catch (err) {
     res.className = "op-result bad";
     res.textContent = `the dashboard server does not answer: ${err}`;
+    return;
   }
+  const text = await r.text().catch(() => "");
+  let body = null;
+  try { body = JSON.parse(text); } catch (err) { body = null; }
+  res.className = `op-result ${r.ok ? "good" : "bad"}`;
+  if (body && typeof body === "object") res.textContent = r.ok ? body.reason : `refused (${r.status}): ${body.error}`;
+  else res.textContent = `${r.ok ? "done" : "failed"} (${r.status}): ${text.slice(0, 300) || "no answer body"}`;
 }
+
 
 // ------------------------------------------------------------------ start
 async function main() {
@@ -290,6 +317,15 @@ async function main() {
   }
   $("btn-deliver").addEventListener("click", () => act("/api/deliver", {}));
   $("btn-ack").addEventListener("click", () => act("/api/ack", {}));
+  // the resets ask first: each button opens its confirmation, which sends or cancels
+  const confirmable = (id, path, payload) => {
+    const box = $(`confirm-${id}`);
+    $(`btn-${id}`).addEventListener("click", () => { box.classList.remove("hidden"); $(`yes-${id}`).focus(); });
+    $(`no-${id}`).addEventListener("click", () => box.classList.add("hidden"));
+    $(`yes-${id}`).addEventListener("click", async () => { box.classList.add("hidden"); await act(path, payload()); });
+  };
+  confirmable("scene", "/api/reset-scene", () => ({}));
+  confirmable("supreset", "/api/supervisor-reset", () => ({ reason: $("reset-reason").value }));
   let lastId = 0;
   const connect = () => {
     const es = new EventSource(`/api/events?after=${lastId}`);
