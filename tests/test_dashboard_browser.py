@@ -3,8 +3,11 @@
 Every service of the cell is its own process on a router on an ephemeral port: the
 supervisor, the MuJoCo physics world (headless, faster than real time), the planner, the
 conveyor and both robot tasks.  The test clicks "Start a delivery" and watches the
-page's highlighted supervisor state follow the real delivery as the journal records it
-(the robot walks to the first goal and docks); a screenshot goes to artifacts/.
+page's highlighted supervisor state follow the real delivery as the journal records it,
+to the end (the robot walks to the first goal, docks, takes the box, stands up and climbs
+to the second goal), and the map draw the path each task says it follows.  Then it
+resets the scene from its button (robot back at its start) and stops the supervisor.
+Screenshots go to artifacts/ (dashboard-walking.png is docs/img/dashboard.png).
 """
 
 from __future__ import annotations
@@ -43,6 +46,17 @@ RECORDER = """() => {
   look();
   new MutationObserver(look).observe(document.getElementById('sup-graph'),
                                      {subtree: true, attributes: true, attributeFilter: ['class']});
+  // and every path the map draws: [machine, ended, points]
+  window.__paths = [];
+  const line = document.getElementById('path-line');
+  const path = () => {
+    const pts = (line.getAttribute('points') || '').trim();
+    const rec = [line.dataset.machine || '', line.classList.contains('ended'), pts ? pts.split(' ').length : 0];
+    const last = window.__paths[window.__paths.length - 1];
+    if (!last || last.join() !== rec.join()) window.__paths.push(rec);
+  };
+  path();
+  new MutationObserver(path).observe(line, {attributes: true});
 }"""
 
 
@@ -95,6 +109,22 @@ def test_the_page_follows_a_delivery_started_from_its_button(router, tmp_path):
                     assert btn.is_disabled()
                     assert "not running" in page.inner_text("[data-testid=why-deliver]")
                     phase("page loaded")
+                    # a report the plant does not allow (second_task is not running yet) halts the supervisor;
+                    # the page's reset, confirmed with a reason, is `overseer supervisor reset`
+                    assert page.locator("[data-testid=supreset]").is_disabled()
+                    assert not client.submit("second_task", 4, "report", data={"why": "test"}).accepted
+                    page.wait_for_selector("[data-testid=supreset]:not([disabled])", timeout=10000)
+                    assert "HALTED" in page.inner_text("[data-testid=banner]")
+                    page.click("[data-testid=supreset]")
+                    page.fill("[data-testid=reset-reason]", "browser test")
+                    page.click("[data-testid=yes-supreset]")
+                    page.wait_for_selector("[data-testid=op-result].good", timeout=15000)
+                    assert "reset by dashboard: browser test" in page.inner_text("[data-testid=op-result]")
+                    page.wait_for_selector("[data-testid=supreset][disabled]", timeout=10000)
+                    assert [e.kind for e in client.log(since=client.state().seq - 2)] == ["halt", "reset"]
+                    assert page.locator("[data-testid=confirm-supreset].hidden").count() == 1
+                    page.evaluate("document.getElementById('op-result').className = 'op-result hidden'")
+                    phase("halted and reset from the page")
                     for task in ("first", "second"):
                         pending.append(start(f"{task}_task", ["robot", "--task", task], f"{task}_task"))
                     for p, service, timeout in pending[1:]:
@@ -121,17 +151,49 @@ def test_the_page_follows_a_delivery_started_from_its_button(router, tmp_path):
                     page.wait_for_selector("#sup-s3.current", timeout=90000)
                     phase("event 3 shown")
                     page.wait_for_selector("#m-first_task-s2.current", timeout=10000)
+                    # the box is handed over, the robot stands up with it and walks to the second goal
+                    page.wait_for_selector("#sup-s10.current", timeout=90000)
+                    phase("event 9 shown: second walk")
+                    page.wait_for_selector("#path-line[data-machine=second_task]:not(.ended)", timeout=30000)
                     page.wait_for_selector("#snapshot:not(.hidden)", timeout=15000)
-                    page.wait_for_timeout(1500)  # one more snapshot with the robot at the goal
+                    page.wait_for_timeout(2500)  # on its way, and a fresh snapshot
+                    # (a picture for the docs: with the sim clock heard, which a slow render can hold up)
+                    page.wait_for_function("document.getElementById('world-time').textContent.startsWith('sim t')",
+                                           timeout=10000)
                     ARTIFACTS.mkdir(exist_ok=True)
-                    page.screenshot(path=str(ARTIFACTS / "dashboard-delivery.png"), full_page=True)
-                    seen = page.evaluate("window.__seen")
-                    journal = [e for e in client.log(since=seq0)]
+                    page.screenshot(path=str(ARTIFACTS / "dashboard-walking.png"), full_page=True)
                     # the world: a real picture from the physics service, the robot on the floor plan
                     assert page.evaluate("document.getElementById('snapshot').naturalWidth") == 720
                     assert page.locator("#robot:not(.hidden)").count() == 1
-                    assert page.evaluate("document.querySelector('#plan-line').getAttribute('points').split(' ').length") > 3
+                    assert page.locator("#trail-line").get_attribute("points").count(",") > 10
+                    # delivered: 11 and 13, and the supervisor back in state 0
+                    wait(lambda: [e for e in client.log(since=seq0) if e.event == 13], 90,
+                         what="event 13 (delivered) in the journal")
+                    page.wait_for_selector("tr.k-event[data-event='13']", timeout=10000)
+                    page.wait_for_selector("#sup-s0.current", timeout=10000)
+                    phase("delivered: state 0 shown")
+                    seen = page.evaluate("window.__seen")
+                    paths = page.evaluate("window.__paths")
+                    journal = [e for e in client.log(since=seq0)]
+                    # the path on the map is each walking task's own: drawn while it walked, dashed once it arrived
+                    for task in ("first_task", "second_task"):
+                        assert any(m == task and not ended and n >= 2 for m, ended, n in paths), paths
+                    assert paths[-1][:2] == ["second_task", True], paths
                     assert page.locator("[data-service=first_task].up").count() == 1
+                    page.screenshot(path=str(ARTIFACTS / "dashboard-delivery.png"), full_page=True)
+                    # the scene is reset from its button, after a confirmation
+                    page.wait_for_selector("[data-testid=scene]:not([disabled])", timeout=10000)
+                    page.click("[data-testid=scene]")
+                    assert page.locator("[data-testid=confirm-scene]:not(.hidden)").count() == 1
+                    page.click("[data-testid=yes-scene]")
+                    page.wait_for_selector("[data-testid=op-result].good", timeout=15000)
+                    assert "robot stood up at robot_start; a new box on the belt" in \
+                        page.inner_text("[data-testid=op-result]")
+                    b = wait(lambda: (lambda b: b if b and abs(b["x"] + 3.0) < 0.1 and abs(b["y"] + 1.5) < 0.1
+                                      else None)(dash.view()["body"]), 10, what="the robot back at its start")
+                    assert b["floor"] == "first" and not b["fallen"]
+                    assert client.state().seq == journal[-1].supervisor_seq  # the supervisor is not touched
+                    phase("scene reset")
                     # the supervisor goes down: the page says so and greys the graph; buttons stay disabled
                     procs[0].proc.terminate()
                     page.wait_for_selector("[data-testid=banner]:not(.hidden)", timeout=15000)
@@ -149,10 +211,10 @@ def test_the_page_follows_a_delivery_started_from_its_button(router, tmp_path):
             # None: no state highlighted while the supervisor looked unreachable (a loaded machine)
             shown = [s for k, s in enumerate(seen) if s is not None and (k == 0 or s != seen[k - 1])]
             shown = [s for k, s in enumerate(shown) if k == 0 or s != shown[k - 1]]
-            assert shown[0] == "sup-s0" and "sup-s1" in shown and "sup-s3" in shown, seen
+            assert shown[0] == "sup-s0" and {"sup-s1", "sup-s3", "sup-s10"} <= set(shown) and shown[-1] == "sup-s0", seen
             it = iter(states)
             assert all(s in it for s in shown), (seen, states)
-            assert [e.event for e in journal[:2]] == [1, 3]
+            assert [e.event for e in journal] == [1, 3, 5, 19, 7, 21, 9, 11, 13]
             assert time.monotonic() - t0 < 150
         finally:
             client.close()

@@ -198,7 +198,8 @@ function renderWorld(v) {
   }
   if (!snap) { img.classList.add("hidden"); $("snapshot-msg").classList.remove("hidden"); $("snapshot-msg").textContent = v.snapshot_error || "no snapshot"; }
   $("snapshot-cap").textContent = snap ? `physics snapshot${snap.sim_t !== null ? ` at sim ${snap.sim_t.toFixed(1)} s` : ""}, ${snap.age.toFixed(0)} s ago${v.snapshot_error ? " — " + v.snapshot_error : ""}` : "physics snapshot: " + (v.snapshot_error || "none");
-  $("world-time").textContent = v.clock ? `sim t = ${v.clock.t.toFixed(1)} s` : "physics unreachable";
+  $("world-time").textContent = v.clock ? `sim t = ${v.clock.t.toFixed(1)} s`
+    : v.services.physics ? "no sim clock for 3 s (the physics service is busy or stalled)" : "physics not running";
   renderFloor(v);
 }
 
