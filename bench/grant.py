@@ -331,8 +331,10 @@ def main(argv=None) -> int:
             floor = SyncFloor(workdir)
             for b in range(blocks):
                 raw += [one_raw() for _ in range(per)]
-                grant += [one_grant() for _ in range(per)]
-                sync += [floor.one() for _ in range(max(1, per // 4))]
+                for k in range(per):
+                    grant.append(one_grant())
+                    if k % 4 == 3:  # between grants, so that it sees the same disk load
+                        sync.append(floor.one())
                 print(f"  latency block {b + 1}/{blocks}: raw p50 {pct(raw[-per:], 50):.3f} ms, "
                       f"grant p50 {pct(grant[-per:], 50):.3f} ms", flush=True)
             floor.close()
