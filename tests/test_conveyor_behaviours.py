@@ -97,3 +97,27 @@ def test_the_stranded_clock_restarts_when_the_box_is_seen_again():
     assert drive(w, belt, ctx, 1.5, box_x=0.5) is None and not ctx.reports
     drive(w, belt, ctx, 1.0, box_x=0.5)
     assert [e for e, _ in ctx.reports] == [2]
+
+
+def test_a_box_jammed_on_the_running_belt_is_reported_as_dropped():
+    w, belt, ctx = started(BeltConfig(belt_end_x=0.4, jam_s=4.0))
+    x = -1.3
+    for _ in range(20):  # moving: no report
+        x += 0.03
+        assert drive(w, belt, ctx, 0.1, box_on_belt=True, box_x=x, box_speed=0.3) is None
+    assert not ctx.reports and belt.speed == 0.3
+    # wedged at the belt's end (say against a robot in the way): the rollers turn, it does not move
+    assert drive(w, belt, ctx, 3.9, box_on_belt=True, box_x=0.3, box_touches_robot=True) is None
+    assert not ctx.reports
+    drive(w, belt, ctx, 0.3, box_on_belt=True, box_x=0.31)  # a centimetre is not progress
+    (event, data), = ctx.reports
+    assert event == 2 and "jammed" in data["why"] and belt.speed == 0.0
+
+
+def test_time_held_by_the_supervisor_is_not_a_jam():
+    w, belt, ctx = started(BeltConfig(belt_end_x=0.4, jam_s=4.0))
+    drive(w, belt, ctx, 1.0, box_on_belt=True, box_x=-1.0)
+    w.hold(ctx)  # supervisor unreachable: belt stopped, the box waits
+    ctx.t += 30.0
+    assert belt.speed == 0.0
+    assert drive(w, belt, ctx, 3.0, box_on_belt=True, box_x=-1.0) is None and not ctx.reports

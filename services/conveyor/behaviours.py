@@ -7,7 +7,8 @@
            its trailing face past the belt's end, at rest for `handover_s`), stops,
            requests 7.  A box on the floor is reported as 2, and so is a box stranded off
            the belt but not on the tray (overhanging its edge, say) for `stranded_s`: it
-           will not arrive, and waiting for it would stall the cell.
+           will not arrive, and waiting for it would stall the cell; likewise a box jammed
+           on the running belt (no progress for `jam_s`, e.g. wedged against the robot).
            With no box on the belt at the start it asks for one (sim: `spawn_box`).
   Fail     puts a new box on the belt (sim: `spawn_box`; a real belt: the operator, then
            `overseer ack`), then requests 15.
@@ -34,6 +35,8 @@ class BeltConfig:
     box_half: float = 0.15  # m: half the box's length along the belt
     clearance: float = 0.01  # m: gap between the box's trailing face and the belt's end
     stranded_s: float = 8.0  # s a box may be neither on the belt, nor on the tray, nor on the floor
+    jam_s: float = 10.0  # s the running belt may carry the box without it advancing `jam_progress`
+    jam_progress: float = 0.05  # m
 
 
 class _Belt(Behaviour):
@@ -69,6 +72,7 @@ class Working(_Belt):
         self.asked_box = False
         self.handed = None
         self.stranded = None  # since when the box is off the belt, not on the tray, not on the floor
+        self.progress = None  # (time, box x) when the box last advanced on the running belt
 
     def observe(self, ctx: Context) -> None:
         s = self.belt.state
@@ -113,11 +117,26 @@ class Working(_Belt):
             ctx.say("box on the tray; belt stopped")
             return None
         self.handed = None
+        if s.box_present and s.box_on_belt:
+            ahead = s.box_x if self.config.speed >= 0 else -s.box_x
+            if self.progress is None or ahead >= self.progress[1] + self.config.jam_progress:
+                self.progress = (now, ahead)
+            elif now - self.progress[0] >= self.config.jam_s:
+                self.belt.stop()
+                ctx.report(2, why=f"box jammed on the belt: it did not advance {self.config.jam_progress * 100:.0f} cm "
+                                  f"in {self.config.jam_s:.0f} s", box=[round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)])
+                return None
+        else:
+            self.progress = None
         if now - self.t_cmd >= self.config.resend_s or abs(self.belt.speed - self.config.speed) > 1e-9:
             self.belt.run(self.config.speed)
             self.t_cmd = now
         ctx.say(f"belt running at {self.config.speed:.2f} m/s; box at x = {s.box_x:.2f}")
         return None
+
+    def hold(self, ctx: Context) -> None:
+        super().hold(ctx)
+        self.progress = self.stranded = None  # time held (belt stopped) is not time without progress
 
     def on_exit(self, ctx: Context) -> None:
         self.belt.stop()
