@@ -12,6 +12,7 @@ Screenshots go to artifacts/ (dashboard-walking.png is docs/img/dashboard.png).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import time
@@ -29,7 +30,11 @@ ARTIFACTS = REPO / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
-RATE = os.environ.get("OVERSEER_TEST_PHYSICS_RATE", "5")
+# 3x, not the 5x of test_machines: the machines tick in wall time, so at 5x on a loaded 2-core
+# machine their control is coarse in simulation time; the robot fell leaving the dock for the
+# second walk in 6 of 16 runs at 5x, none in 8 at 3x (one of which dropped the box in the
+# handover), in about the same wall time (5x is not reached there anyway)
+RATE = os.environ.get("OVERSEER_TEST_BROWSER_PHYSICS_RATE", "3")
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not Path(CHROMIUM).exists() or shutil.which("dot") is None,
@@ -58,6 +63,25 @@ RECORDER = """() => {
   path();
   new MutationObserver(path).observe(line, {attributes: true});
 }"""
+
+
+FAILURES = (0, 2, 4)  # robot failed (first task), box dropped, robot failed (second task)
+
+
+@contextlib.contextmanager
+def failures_explained(client: SupervisorClient, since: int):
+    """A wait that times out because the cell failed (the robot fell, the box dropped: the
+    physics of the cell, which the page follows as faithfully) says so, with the journal's why."""
+    try:
+        yield
+    except Exception as exc:
+        failed = [e for e in client.log(since=since) if e.event in FAILURES]
+        if not failed:
+            raise
+        what = "; ".join(f"#{e.supervisor_seq} {e.machine}: {e.name} ({(e.data or {}).get('why', '?')}, "
+                         f"data {e.data})" for e in failed)
+        pytest.fail(f"the cell failed during the delivery, so the page could not follow it to the end: {what}\n"
+                    f"(the wait: {type(exc).__name__}: {str(exc)[:300]})")
 
 
 def test_the_page_follows_a_delivery_started_from_its_button(router, tmp_path):
@@ -146,32 +170,52 @@ def test_the_page_follows_a_delivery_started_from_its_button(router, tmp_path):
                     assert page.locator("[data-testid=deliver]").is_disabled()
                     assert "a delivery is under way" in page.inner_text("[data-testid=why-deliver]")
                     page.wait_for_selector("tr.k-event[data-event='1']", timeout=5000)
-                    # the robot walks to the first goal (real physics, planner, tracking) and docks
-                    phase("event 1 shown")
-                    page.wait_for_selector("#sup-s3.current", timeout=90000)
-                    phase("event 3 shown")
-                    page.wait_for_selector("#m-first_task-s2.current", timeout=10000)
-                    # the box is handed over, the robot stands up with it and walks to the second goal
-                    page.wait_for_selector("#sup-s10.current", timeout=90000)
-                    phase("event 9 shown: second walk")
-                    page.wait_for_selector("#path-line[data-machine=second_task]:not(.ended)", timeout=30000)
-                    page.wait_for_selector("#snapshot:not(.hidden)", timeout=15000)
-                    page.wait_for_timeout(2500)  # on its way, and a fresh snapshot
-                    # (a picture for the docs: with the sim clock heard, which a slow render can hold up)
-                    page.wait_for_function("document.getElementById('world-time').textContent.startsWith('sim t')",
-                                           timeout=10000)
-                    ARTIFACTS.mkdir(exist_ok=True)
-                    page.screenshot(path=str(ARTIFACTS / "dashboard-walking.png"), full_page=True)
-                    # the world: a real picture from the physics service, the robot on the floor plan
-                    assert page.evaluate("document.getElementById('snapshot').naturalWidth") == 720
-                    assert page.locator("#robot:not(.hidden)").count() == 1
-                    assert page.locator("#trail-line").get_attribute("points").count(",") > 10
-                    # delivered: 11 and 13, and the supervisor back in state 0
-                    wait(lambda: [e for e in client.log(since=seq0) if e.event == 13], 90,
-                         what="event 13 (delivered) in the journal")
-                    page.wait_for_selector("tr.k-event[data-event='13']", timeout=10000)
-                    page.wait_for_selector("#sup-s0.current", timeout=10000)
-                    phase("delivered: state 0 shown")
+                    def follow(selector: str, timeout: float) -> None:
+                        """Wait for the page to show `selector`; stop at once if the cell fails instead."""
+                        deadline = time.monotonic() + timeout
+                        while True:
+                            try:
+                                page.wait_for_selector(selector, timeout=1000)
+                                return
+                            except playwright_api.TimeoutError:
+                                if any(e.event in FAILURES for e in client.log(since=seq0)):
+                                    raise AssertionError(f"a failure event while waiting for {selector}") from None
+                                if time.monotonic() > deadline:
+                                    raise
+
+                    with failures_explained(client, seq0):
+                        # the robot walks to the first goal (real physics, planner, tracking) and docks
+                        phase("event 1 shown")
+                        follow("#sup-s3.current", 90)
+                        phase("event 3 shown")
+                        page.wait_for_selector("#m-first_task-s2.current", timeout=10000)
+                        # the box is handed over, the robot stands up with it and walks to the second goal
+                        follow("#sup-s10.current", 90)
+                        phase("event 9 shown: second walk")
+                        follow("#path-line[data-machine=second_task]:not(.ended)", 30)
+                        # no scene reset under a working machine (the walk takes >= 10 s): the button says why, the API refuses
+                        why_scene = page.inner_text("[data-testid=why-scene]")
+                        assert page.locator("[data-testid=scene]").is_disabled(), (why_scene, client.log(since=seq0))
+                        assert "a machine is at work (second_task Walking)" in why_scene, why_scene
+                        r = dash.http.post("/api/reset-scene", json={})
+                        assert r.status_code == 409 and "second_task Walking" in r.json()["error"], r.text
+                        page.wait_for_selector("#snapshot:not(.hidden)", timeout=15000)
+                        page.wait_for_timeout(2500)  # on its way, and a fresh snapshot
+                        # (a picture for the docs: with the sim clock heard, which a slow render can hold up)
+                        page.wait_for_function("document.getElementById('world-time').textContent.startsWith('sim t')",
+                                               timeout=10000)
+                        ARTIFACTS.mkdir(exist_ok=True)
+                        page.screenshot(path=str(ARTIFACTS / "dashboard-walking.png"), full_page=True)
+                        # the world: a real picture from the physics service, the robot on the floor plan
+                        assert page.evaluate("document.getElementById('snapshot').naturalWidth") == 720
+                        assert page.locator("#robot:not(.hidden)").count() == 1
+                        assert page.locator("#trail-line").get_attribute("points").count(",") > 10
+                        # delivered: 11 and 13, and the supervisor back in state 0
+                        follow("tr.k-event[data-event='13']", 90)
+                        page.wait_for_selector("#sup-s0.current", timeout=10000)
+                        size = len(dash.http.get("/api/view").content)  # sent every second: the trail is in it now
+                        phase(f"delivered: state 0 shown; /api/view is {size} bytes")
+                    assert size < 24 * 1024
                     seen = page.evaluate("window.__seen")
                     paths = page.evaluate("window.__paths")
                     journal = [e for e in client.log(since=seq0)]

@@ -2,7 +2,8 @@
 
 Drawn once, in the background (the map comes from the planner's on-disk cache, or is
 built by ray casting the world the first time, which takes a while); the page puts the
-robot's pose and the planned path over it as SVG in world coordinates (`extent`).
+robot's pose, the path its walking task follows and its trail over it as SVG in world
+coordinates (`extent`).
 """
 
 from __future__ import annotations

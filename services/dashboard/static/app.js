@@ -106,7 +106,7 @@ function renderBanner(v) {
   let msg = "";
   if (v.bus.state !== "ok") msg = `Bus unreachable: ${v.bus.error || "connecting"} — retrying`;
   else if (!v.supervisor.reachable) msg = `Supervisor unreachable: ${v.supervisor.error}`;
-  else if (v.supervisor.state.mode === "halted") msg = `Supervisor HALTED: ${v.supervisor.state.reason} — clear the cell, then \`overseer supervisor reset --cell ${v.cell}\``;
+  else if (v.supervisor.state.mode === "halted") msg = `Supervisor HALTED: ${v.supervisor.state.reason} — clear the cell (Reset scene), then Reset supervisor (\`overseer supervisor reset --cell ${v.cell}\`)`;
   b.textContent = msg;
   b.classList.toggle("hidden", !msg);
 }
