@@ -19,6 +19,23 @@ import threading
 
 from services.common.session import BusOptions, add_bus_arguments, open_session
 
+#: transmission batches queued per link at data priority (Zenoh's default: 2).  Every reply
+#: ends with an express ResponseFinal that closes a batch, so under load two queued batches
+#: fill after two decisions and the decision thread waits for the bus (the submissions'
+#: BLOCK congestion control) instead of deciding; 16 measured ~10 % more decisions/s.
+TX_QUEUE_DATA = 16
+
+
+class SupervisorBus(BusOptions):
+    """The bus options of the supervisor's session: a deeper data transmission queue."""
+
+    def config(self):
+        import json
+        conf = super().config()
+        key = "transport/link/tx/queue/size/data"
+        conf.insert_json5(key, json.dumps(max(TX_QUEUE_DATA, int(json.loads(conf.get_json(key))))))
+        return conf
+
 
 def default_journal(cell: str) -> str:
     return os.environ.get("OVERSEER_JOURNAL") or os.path.join("var", f"supervisor-{cell}.sqlite")
@@ -98,7 +115,7 @@ def _run(args, model, journal_path: str) -> int:
         signal.signal(sig, lambda *_: stop.set())
     journal = Journal(journal_path, args.cell, model.digest, snapshot_every=args.snapshot_every)
     try:
-        with open_session(BusOptions.from_args(args)) as session:
+        with open_session(SupervisorBus.from_args(args)) as session:
             service = SupervisorService(session, args.cell, model, journal, rate_limit=args.rate_limit,
                                         burst=args.burst, repair=args.repair,
                                         overlap_commits=args.overlap_commits)
