@@ -60,11 +60,12 @@ def echo_server(endpoint: str, seconds: float) -> int:
 
     from services.common import keys
     from services.common.protocol.supervisor import Decision
-    from services.common.session import BusOptions, open_session
+    from services.common.session import open_session
+    from services.supervisor.cli import SupervisorBus
     payload = b"\x86" + b"\x00" * 60
     granted = Decision(accepted=True, code="accepted", supervisor_seq=1, state=1).encode()
     stop = threading.Event()
-    with open_session(BusOptions(connect=[endpoint])) as s:
+    with open_session(SupervisorBus(connect=[endpoint])) as s:  # the supervisor's bus settings
         def on_query(q):
             q.reply(q.key_expr, payload, express=True)
             q.drop()
