@@ -215,21 +215,31 @@ def _group(blk: np.ndarray, sig: np.ndarray, cls_w: np.ndarray):
 def _is_stable(a: Automaton, cls: np.ndarray) -> bool:
     """Whether every state has the same (event, successor class) list as the
     smallest member of its class (classes numbered by smallest member)."""
-    n = a.n_states
-    is_rep = np.empty(n, dtype=bool)
-    is_rep[0] = True
-    np.greater(cls[1:], np.maximum.accumulate(cls)[:-1], out=is_rep[1:])
-    rep = np.flatnonzero(is_rep)[cls]           # smallest member of each state's class
-    deg = np.diff(a.indptr)
-    if not np.array_equal(deg, deg[rep]):
-        return False
-    tr = a.transitions
-    if tr.shape[0] == 0:
+    is_rep = _first_of_class(cls)
+    others = np.flatnonzero(~is_rep)
+    if others.size == 0:                          # all classes singletons
         return True
-    src = tr[:, 0]
-    other = a.indptr[rep[src]] + (np.arange(tr.shape[0]) - a.indptr[src])
-    return bool(np.array_equal(tr[:, 1], tr[other, 1])
-                and np.array_equal(cls[tr[:, 2]], cls[tr[other, 2]]))
+    rep = np.flatnonzero(is_rep)[cls[others]]    # smallest member of their class
+    deg = np.diff(a.indptr)
+    lens = deg[others]
+    if not np.array_equal(lens, deg[rep]):
+        return False
+    pos = gather_edges(a.indptr, others)
+    if pos.size == 0:
+        return True
+    other = pos - np.repeat(a.indptr[others] - a.indptr[rep], lens)
+    ev, dst = a.transitions[:, 1], a.transitions[:, 2]
+    return bool(np.array_equal(ev[pos], ev[other])
+                and np.array_equal(cls[dst[pos]], cls[dst[other]]))
+
+
+def _first_of_class(cls: np.ndarray) -> np.ndarray:
+    """Mask of the smallest member of each class (classes numbered by smallest
+    member: the states whose class exceeds every class seen before)."""
+    first = np.empty(cls.size, dtype=bool)
+    first[0] = True
+    np.greater(cls[1:], np.maximum.accumulate(cls)[:-1], out=first[1:])
+    return first
 
 
 def _hopcroft(tab: np.ndarray, cls: np.ndarray) -> np.ndarray:
@@ -286,7 +296,13 @@ def minstate(a: Automaton, *, name: str | None = None, numbering: str = "bfs") -
     name = name or a.name
     if a.n_states == 0:
         return subautomaton(a, np.zeros(0, dtype=bool), name=name)
-    reach = reachable(a)
+    if numbering == "bfs":
+        # BFS order from the initial state: the reachable states, and the
+        # numbering of the result when nothing is merged
+        order = bfs_order(a.indptr, a.transitions[:, 2], a.initial)
+        reach = np.sort(order)
+    else:
+        reach = reachable(a)
     # all reachable: TCT's compaction is the identity
     r = a if reach.size == a.n_states else subautomaton(a, reach, name=name, numbering="tct")
     cls = equivalence_classes(r)          # numbered by smallest member, as TCT does
@@ -294,11 +310,8 @@ def minstate(a: Automaton, *, name: str | None = None, numbering: str = "bfs") -
     if n_cls == r.n_states:               # already minimal: cls is the identity
         q = r.with_(name=name, state_names=None)
     else:
-        # the representative of a class is its smallest member: the first state
-        # whose class exceeds every class seen before it
-        is_rep = np.empty(r.n_states, dtype=bool)
-        is_rep[0] = True
-        np.greater(cls[1:], np.maximum.accumulate(cls)[:-1], out=is_rep[1:])
+        # the representative of a class is its smallest member
+        is_rep = _first_of_class(cls)
         rows = r.transitions[is_rep[r.transitions[:, 0]]]
         # representatives are increasing with their class: rows stay sorted
         trans = np.stack((cls[rows[:, 0]], rows[:, 1], cls[rows[:, 2]]), axis=1)
@@ -307,13 +320,18 @@ def minstate(a: Automaton, *, name: str | None = None, numbering: str = "bfs") -
                       event_names=r.event_names, _trusted=True)
     if numbering == "tct":
         return q
-    return _bfs_renumbered(q, r.indptr if q.transitions is r.transitions else q.indptr)
+    if q.transitions is a.transitions:            # q is `a`: its BFS order is known
+        return _bfs_renumbered(q, a.indptr, order)
+    if q.transitions is r.transitions:
+        return _bfs_renumbered(q, r.indptr)
+    return _bfs_renumbered(q, q.indptr)
 
 
-def _bfs_renumbered(q: Automaton, indptr: np.ndarray) -> Automaton:
-    """`q` (all states reachable; CSR row pointer `indptr`) renumbered in BFS order,
-    as ``subautomaton(q, everything)`` numbers it, without its filtering."""
-    order = bfs_order(indptr, q.transitions[:, 2], q.initial)
+def _bfs_renumbered(q: Automaton, indptr: np.ndarray, order: np.ndarray | None = None):
+    """`q` (all states reachable; CSR row pointer `indptr`; BFS `order` if known)
+    renumbered in BFS order, as ``subautomaton(q, everything)`` numbers it."""
+    if order is None:
+        order = bfs_order(indptr, q.transitions[:, 2], q.initial)
     if np.array_equal(order, np.arange(q.n_states)):
         return q                                  # already in BFS order
     number = np.empty(q.n_states, dtype=np.int64)
