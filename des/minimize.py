@@ -11,11 +11,14 @@ __all__ = ["minstate", "equivalence_classes"]
 
 
 # Moore rounds before switching to Hopcroft (deep automata, e.g. long chains,
-# need as many Moore rounds as their longest shortest distinguishing string).
-# An incremental Moore round costs a fixed ~100 us of numpy calls plus work
-# proportional to the predecessors of the states that moved; the Python
-# Hopcroft about n*k*log2(n) interpreted steps.
+# need as many Moore rounds as their longest shortest distinguishing string):
+# log2(n) * max(MOORE_ROUNDS_PER_LOG2, m / HOPCROFT_EDGES_PER_ROUND). An
+# incremental Moore round costs at least ~80 us of numpy calls (plus work on
+# the predecessors of the states that moved); the Python Hopcroft about 1 us per
+# edge and log2(n) (measured), so on large automata Moore may take many rounds
+# before Hopcroft would have been cheaper.
 MOORE_ROUNDS_PER_LOG2 = 50
+HOPCROFT_EDGES_PER_ROUND = 200
 
 # seed of the random class and event weights of the signature hash (any value
 # gives the same result: hashing only proposes groupings, which are checked)
@@ -31,7 +34,8 @@ def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
     marking partition in Moore rounds, incrementally (see `_moore`);
     ``"hopcroft"`` runs Hopcroft's algorithm (smaller-half splitting);
     ``"auto"`` does Moore rounds and finishes with Hopcroft if they have not
-    converged after ``MOORE_ROUNDS_PER_LOG2 * log2(n)`` rounds.
+    converged after ``log2(n) * max(MOORE_ROUNDS_PER_LOG2, m /
+    HOPCROFT_EDGES_PER_ROUND)`` rounds (m transitions).
     """
     if method not in ("auto", "moore", "hopcroft"):
         raise ValueError(f"unknown method {method!r} (use 'auto', 'moore' or 'hopcroft')")
@@ -40,7 +44,9 @@ def equivalence_classes(a: Automaton, method: str = "auto") -> np.ndarray:
     if n == 0:
         return cls
     if method != "hopcroft":
-        limit = int(MOORE_ROUNDS_PER_LOG2 * np.log2(n + 2)) if method == "auto" else None
+        limit = int(np.log2(n + 2) * max(MOORE_ROUNDS_PER_LOG2,
+                                         a.n_transitions / HOPCROFT_EDGES_PER_ROUND)) \
+            if method == "auto" else None
         cls, done = _moore(a, limit)
         cls = _canonical(cls)
         if done and _is_stable(a, cls):

@@ -210,3 +210,18 @@ def test_faudes_statemin_agrees_on_larger_automata():
         faudes.StateMin(to_faudes(a), out)
         assert ours.n_states == int(out.Size())
         assert ours.n_transitions == int(out.TransRelSize())
+
+
+def test_edge_cases_and_large_event_codes():
+    # no transitions at all; one state; events above the lookup-table range
+    for a in (des.Automaton(5, [], marked=[1, 3]), des.Automaton(1, [], marked=[]),
+              des.Automaton(1, [(0, 7, 0)], marked=[0])):
+        assert_same_as_reference(a)
+    assert des.minstate(des.Automaton.empty(alphabet=(1, 2))) == \
+        reference_minstate(des.Automaton.empty(alphabet=(1, 2)))
+    base = random_automaton(3, 120, 4, 0.7, 0.3)
+    big = des.Automaton(base.n_states, [(s, e * 100_003 + 70_000, d)
+                                        for s, e, d in base.transition_list()],
+                        base.marked, base.initial)
+    assert_same_as_reference(big)
+    assert des.minstate(big).n_states == des.minstate(base).n_states
