@@ -37,13 +37,14 @@ from services.common.protocol.planner import PlanReply, PlanRequest, Pose2
 from services.common.wire import WireError
 from services.robot.body import Body, BodyReading
 from services.robot.places import Place
-from services.robot.tracking import PoseServo, PurePursuit
+from services.robot.tracking import PoseServo, PurePursuit, wrap
 
 log = logging.getLogger("overseer.robot")
 
 STANDING = 0.34  # m: trunk above the ground when the body counts as standing (stands at 0.38)
 LYING = 0.23  # m: trunk below this counts as lowered (docked trunk 0.20)
 STILL_V, STILL_W = 0.06, 0.12  # m/s, rad/s: the body counts as at rest below these
+UNDOCK = 0.6  # m: a walk that starts at the dock first backs out this far along the docking axis
 PATH_POINTS = 64  # most points of the followed path in a status (under 1 KiB of JSON)
 PATH_TOL = 0.02  # m: how far the published path may stray from the followed one
 
@@ -227,6 +228,7 @@ class Walk(RobotBehaviour):
         self.box_lost = Steady(1.0)
         r = self.body.reading
         self.rising = self.body.has_posture and (self.body.posture == "lie" or (r is not None and r.mode == "lie"))
+        self.undock: PoseServo | bool | None = None  # decided once standing
         self.activity = f"walking to ({self.goal[0]:.2f}, {self.goal[1]:.2f})" + (" (resumed: planning again from here)"
                                                                                   if resumed else "")
 
@@ -258,6 +260,17 @@ class Walk(RobotBehaviour):
                 self.body.stand()
                 ctx.say("standing up before walking")
                 return None
+        if self.undock is None:
+            self.undock = self._undock_servo(r, now)
+        if self.undock:
+            cmd = self.undock.command(r.x, r.y, r.yaw)
+            if not cmd.done and now - self.undock_t0 < self.kit.config.stuck_s:
+                self.body.drive(cmd.vx, cmd.vy, cmd.wz)
+                ctx.say(f"leaving the dock: backing out along the docking axis ({cmd.note})")
+                return None
+            self.undock = False  # out (or blocked: plan from where it is)
+            self.body.stop()
+            self.best = (self.best[0], now)
         if self.arrived:
             self.body.stop()
             if self.still.update(at_rest(r), now):
@@ -281,6 +294,16 @@ class Walk(RobotBehaviour):
             ctx.report(self.fail, why=f"stuck: no progress for {self.kit.config.stuck_s:.0f} s",
                        remaining=round(rem, 2), **_pose(r))
         return None
+
+    def _undock_servo(self, r: BodyReading, now: float) -> PoseServo | bool:
+        """At the dock (facing the belt's end, the belt beside it), turning in place would
+        swing legs and tray over the belt: back straight out first, the way it came in."""
+        d = self.kit.places.get("dock")
+        if d is None or math.hypot(r.x - d.x, r.y - d.y) > 0.25 or abs(wrap(r.yaw - d.yaw)) > 0.6:
+            return False
+        self.undock_t0 = now
+        return PoseServo(d.x - UNDOCK * math.cos(d.yaw), d.y - UNDOCK * math.sin(d.yaw), d.yaw,
+                         speed=0.2, tol=0.08, yaw_tol=0.15)
 
     def _planning(self, ctx: Context, r: BodyReading, now: float):
         self.body.stop()
