@@ -552,23 +552,32 @@ class CellView:
         return out
 
     # ------------------------------------------------------------------ commands
-    def command(self, machine: str, cmd: MachineCommand, timeout: float = 5.0) -> MachineCommandReply:
-        """Send an operator command to a machine; raises Unavailable when nobody answers."""
+    def _ask(self, key: str, payload: bytes, reply_type, who: str, timeout: float):
+        """One query whose first good reply decodes as `reply_type`; Unavailable (with what
+        went wrong) when nobody answers, only errors come back, or the reply is unreadable."""
         s = self._session
         if s is None:
             raise Unavailable(f"the bus is unreachable: {self.bus_error}")
-        key = keys.machine_command(self.cell, machine)
         errors = []
-        for r in s.get(key, payload=cmd.encode(), timeout=timeout):
-            if r.ok is not None:
-                try:
-                    return MachineCommandReply.decode(r.ok.payload)
-                except WireError as exc:
-                    raise Unavailable(f"{machine} sent an unreadable reply: {exc}") from None
-            errors.append(to_bytes(r.err.payload).decode(errors="replace"))
+        try:
+            for r in s.get(key, payload=payload, timeout=timeout):
+                if r.ok is not None:
+                    try:
+                        return reply_type.decode(r.ok.payload)
+                    except WireError as exc:
+                        raise Unavailable(f"{who} sent an unreadable reply: {exc}") from None
+                errors.append(to_bytes(r.err.payload).decode(errors="replace"))
+        except Unavailable:
+            raise
+        except Exception as exc:
+            raise Unavailable(f"the query to {who} failed: {exc}") from None
         if errors:
-            raise Unavailable(f"{machine} answered with an error: {'; '.join(errors)}")
-        raise Unavailable(f"{machine} does not answer on {key}: is its service running?")
+            raise Unavailable(f"{who} answered with an error: {'; '.join(errors)}")
+        raise Unavailable(f"{who} does not answer on {key}: is its service running?")
+
+    def command(self, machine: str, cmd: MachineCommand, timeout: float = 5.0) -> MachineCommandReply:
+        """Send an operator command to a machine; raises Unavailable when nobody answers."""
+        return self._ask(keys.machine_command(self.cell, machine), cmd.encode(), MachineCommandReply, machine, timeout)
 
     def sim_request(self, name: str, msg: Message, timeout: float = 10.0) -> SimReply:
         """Ask the physics service (`sim/{name}`); its refusal comes back as a SimReply with
@@ -591,27 +600,8 @@ class CellView:
 
     def supervisor_reset(self, reason: str, operator: str, timeout: float = 5.0) -> AdminReply:
         """What `overseer supervisor reset` sends (the supervisor's admin queryable)."""
-        s = self._session
-        if s is None:
-            raise Unavailable(f"the bus is unreachable: {self.bus_error}")
-        key = keys.supervisor_admin(self.cell)
         req = AdminRequest(action="reset", operator=operator, reason=reason)
-        errors = []
-        try:
-            for r in s.get(key, payload=req.encode(), timeout=timeout):
-                if r.ok is not None:
-                    try:
-                        return AdminReply.decode(r.ok.payload)
-                    except WireError as exc:
-                        raise Unavailable(f"the supervisor sent an unreadable reply: {exc}") from None
-                errors.append(to_bytes(r.err.payload).decode(errors="replace"))
-        except Unavailable:
-            raise
-        except Exception as exc:
-            raise Unavailable(f"the reset query failed: {exc}") from None
-        if errors:
-            raise Unavailable(f"the supervisor answered with an error: {'; '.join(errors)}")
-        raise Unavailable(f"the supervisor does not answer on {key}: is it running?")
+        return self._ask(keys.supervisor_admin(self.cell), req.encode(), AdminReply, "the supervisor", timeout)
 
     def fresh_state(self) -> SupervisorState:
         """The supervisor's state right now (a query, not the cached publication)."""
