@@ -39,6 +39,11 @@ class BeltConfig:
     jam_progress: float = 0.05  # m
 
 
+def _where(s) -> list[float]:
+    """The box's position for an event's data, to the millimetre."""
+    return [round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)]
+
+
 class _Belt(Behaviour):
     def __init__(self, belt: SimBelt, config: BeltConfig):
         self.belt, self.config = belt, config
@@ -78,7 +83,7 @@ class Working(_Belt):
         s = self.belt.state
         if s is not None and s.box_present and s.box_on_floor:
             self.belt.stop()
-            ctx.report(2, why="box on the floor", box=[round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)])
+            ctx.report(2, why="box on the floor", box=_where(s))
 
     def tick(self, ctx: Context):
         s = self.belt.state
@@ -101,7 +106,7 @@ class Working(_Belt):
             if now - self.stranded >= self.config.stranded_s:
                 self.belt.stop()
                 ctx.report(2, why=f"box stranded: off the belt but not on the tray for {self.config.stranded_s:.0f} s",
-                           box=[round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)])
+                           box=_where(s))
                 return None
         else:
             self.stranded = None
@@ -113,7 +118,7 @@ class Working(_Belt):
             if self.handed is None:
                 self.handed = now
             if now - self.handed >= self.config.handover_s:
-                return 7, {"why": "box on the tray", "box": [round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)]}
+                return 7, {"why": "box on the tray", "box": _where(s)}
             ctx.say("box on the tray; belt stopped")
             return None
         self.handed = None
@@ -124,7 +129,7 @@ class Working(_Belt):
             elif now - self.progress[0] >= self.config.jam_s:
                 self.belt.stop()
                 ctx.report(2, why=f"box jammed on the belt: it did not advance {self.config.jam_progress * 100:.0f} cm "
-                                  f"in {self.config.jam_s:.0f} s", box=[round(s.box_x, 3), round(s.box_y, 3), round(s.box_z, 3)])
+                                  f"in {self.config.jam_s:.0f} s", box=_where(s))
                 return None
         else:
             self.progress = None
