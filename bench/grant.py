@@ -101,13 +101,13 @@ def machine_load(endpoint: str, cell: str, machine: str, seconds: float, window:
 
     from services.common import keys
     from services.common.session import BusOptions, open_session
+    from services.supervisor.client import submission_querier
     start_ev, finish_ev = STATIONS[machine]
     counts = {"accepted": 0, "denied": 0, "errors": 0}
     reasons: list[str] = []
     lat: list[float] = []
     with open_session(BusOptions(connect=[endpoint])) as s:
-        querier = s.declare_querier(keys.supervisor_event(cell, machine), timeout=10, express=True,
-                                    congestion_control=zenoh.CongestionControl.BLOCK)
+        querier = submission_querier(s, keys.supervisor_event(cell, machine), timeout=10)
         time.sleep(max(0.0, start_at - time.time()))
         inflight: deque = deque()
 
@@ -263,11 +263,9 @@ def main(argv=None) -> int:
         e, cell, m, sec, w, start = args.machine
         return machine_load(e, cell, m, float(sec), int(w), float(start))
 
-    import zenoh
-
     from services.common.protocol.supervisor import EventSubmission
     from services.common.session import BusOptions, free_port, open_session, wait_for_port
-    from services.supervisor.client import SupervisorClient
+    from services.supervisor.client import SupervisorClient, submission_querier
     from services.supervisor.process import SupervisorProcess
 
     workdir = args.dir or tempfile.mkdtemp(prefix="overseer-bench-grant-")
@@ -292,13 +290,10 @@ def main(argv=None) -> int:
         raw, grant, sync = [], [], []
         with open_session(BusOptions(connect=[endpoint])) as s:
             sup.wait_ready(s)
-            echo_q = s.declare_querier(ECHO_KEY, timeout=5, express=True,
-                                       congestion_control=zenoh.CongestionControl.BLOCK)
+            echo_q = submission_querier(s, ECHO_KEY, timeout=5)  # the same querier as the grants
             client = SupervisorClient(s, "bench", timeout=5)
             seqs = {"first_task": 0, "conveyor": 0, "second_task": 0}
-            queriers = {m: s.declare_querier(f"overseer/bench/supervisor/event/{m}", timeout=5, express=True,
-                                             congestion_control=zenoh.CongestionControl.BLOCK)
-                        for m in seqs}
+            queriers = {m: submission_querier(s, f"overseer/bench/supervisor/event/{m}", timeout=5) for m in seqs}
             i = 0
 
             def one_grant():

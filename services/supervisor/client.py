@@ -33,6 +33,22 @@ def _first_ok(replies, what: str):
     raise SupervisorUnreachable(f"{what}: no reply from the supervisor (is it running and reachable?)")
 
 
+def submission_querier(session: zenoh.Session, key: str, timeout: float) -> zenoh.Querier:
+    """The querier a machine submits its events with (the client's, and the benchmark's).
+
+    - BLOCK: under congestion a submission (and its reply, which takes the query's QoS)
+      waits for room instead of being dropped.
+    - Not express: a lone submission still leaves at once (the link is idle; measured the
+      same round trip as express), but submissions and replies that queue up behind each
+      other share a transmission batch.  Express sends every message, and the reply's
+      final message, in a frame of its own: with 4 machines x 32 in flight that cost the
+      router 135 instead of 29 us of CPU per decision and capped the supervisor at
+      ~2,300 instead of ~6,200 decisions/s (bench/grant.py, 2-core VM).
+    """
+    return session.declare_querier(key, timeout=timeout, express=False,
+                                   congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 class SupervisorClient:
     """Submit events and read the state/log of one cell's supervisor."""
 
@@ -47,11 +63,7 @@ class SupervisorClient:
     def _querier(self, key: str) -> zenoh.Querier:
         q = self._queriers.get(key)
         if q is None:
-            # BLOCK: under congestion a submission (and its reply, which takes the query's
-            # QoS) waits for room instead of being dropped
-            q = self.session.declare_querier(key, timeout=self.timeout, express=True,
-                                             congestion_control=zenoh.CongestionControl.BLOCK)
-            self._queriers[key] = q
+            q = self._queriers[key] = submission_querier(self.session, key, self.timeout)
         return q
 
     def next_seq(self, machine: str) -> int:
@@ -108,4 +120,4 @@ class SupervisorClient:
         self._queriers.clear()
 
 
-__all__ = ["SupervisorClient", "SupervisorUnreachable", "WireError"]
+__all__ = ["SupervisorClient", "SupervisorUnreachable", "WireError", "submission_querier"]
