@@ -395,6 +395,8 @@ def main(argv=None) -> int:
     print(f"  disk floor                 fdatasync of an overwritten WAL frame p50 {s_p50:.3f} ms   "
           f"p99 {pct(sync, 99):.3f}; raw RTT + fdatasync = {raw_p50 + s_p50:.3f} ms = "
           f"{(raw_p50 + s_p50) / raw_p50:.2f} x raw RTT (the least a durable grant can take)")
+    print(f"  above the floor            p50 {g_p50 - raw_p50 - s_p50:+.3f} ms (grant - raw RTT - fdatasync: "
+          f"deciding, SQLite around the fsync, the decision thread's wake-ups)")
     print(f"  sustained decisions/s      {rate:,.0f}   ({accepted} accepted, {denied} not accepted, "
           f"{span:.2f} s; per machine " + ", ".join(f"{o['machine']} {o['accepted'] / o['elapsed']:,.0f}/s"
                                                    for o in outs) + ")")

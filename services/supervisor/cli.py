@@ -11,6 +11,7 @@ other model), 4 a journal commit failed while running.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import signal
@@ -119,6 +120,12 @@ def _run(args, model, journal_path: str) -> int:
             service = SupervisorService(session, args.cell, model, journal, rate_limit=args.rate_limit,
                                         burst=args.burst, repair=args.repair,
                                         overlap_commits=args.overlap_commits)
+            # what is allocated so far (the libraries, the model's tables) lives as long as the
+            # process: frozen out of the collector's sight before the first decision, a collection
+            # walks only the decisions' own garbage.  Measured over 2,000 grants: unfrozen, one
+            # generation-1 collection (2-4 ms, holding a decision); frozen, none.
+            gc.collect()
+            gc.freeze()
             try:
                 rec = service.start()
             except JournalError as exc:
