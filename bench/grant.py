@@ -218,13 +218,14 @@ def journal_count(path: str) -> int:
         db.close()
 
 
-def draw_cdf(path: str, raw: list[float], grant: list[float], note: str) -> None:
-    """Latency CDFs of the raw query and of a durable grant, log time axis."""
+def draw_cdf(path: str, raw: list[float], grant: list[float], sync: list[float], note: str) -> None:
+    """Latency CDFs of the raw query, of a durable grant and of the disk's fdatasync, log time axis."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7, 4))
-    for xs, label in ((raw, "raw Zenoh query (no work)"), (grant, "request -> decision (journaled, fsync)")):
+    for xs, label in ((sync, "fdatasync of a WAL frame (the disk, alone)"), (raw, "raw Zenoh query (no work)"),
+                      (grant, "request -> decision (journaled, fsync)")):
         s = sorted(xs)
         ax.plot(s, [(i + 1) / len(s) for i in range(len(s))], label=f"{label}: p50 {pct(xs, 50):.2f} ms, "
                 f"p99 {pct(xs, 99):.2f} ms")
@@ -428,7 +429,9 @@ def main(argv=None) -> int:
     if args.out:
         Path(args.out).write_text(json.dumps({**results, "throughput": outs}))
     if args.svg:
-        draw_cdf(args.svg, raw, grant, f"{rate:,.0f} decisions/s sustained ({len(machines)} machines)")
+        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        draw_cdf(args.svg, raw, grant, sync, f"{rate:,.0f} decisions/s sustained ({len(machines)} machines); "
+                 f"{when}, load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
         print(f"  wrote {args.svg}")
     return 0 if ok_durable else 1
 
