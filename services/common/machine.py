@@ -36,6 +36,7 @@ carry simulation time.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -54,7 +55,7 @@ from services.common.protocol.machine import (
 )
 from services.common.protocol.supervisor import Decision, SupervisorState
 from services.common.session import undeclare_all
-from services.common.wire import WireError, to_bytes
+from services.common.wire import MAX_PAYLOAD, WireError, to_bytes
 from services.supervisor.client import SupervisorClient, SupervisorUnreachable
 
 log = logging.getLogger("overseer.machine")
@@ -75,17 +76,24 @@ def load_automaton(model: str, machine: str) -> Automaton:
     return cell.machines[machine]
 
 
-def clock_value(payload: Any) -> float | None:
-    """Simulation time from a `sim/clock` sample: a msgpack map with `t` (or `time`), or a number."""
+def clock_value(payload: Any) -> float:
+    """Simulation time from a `sim/clock` sample: a msgpack map with `t` (or `time`), or a
+    number; WireError with the reason for anything else (a NaN or infinite time would stop
+    every timer of every behaviour)."""
+    raw = to_bytes(payload)
+    if len(raw) > MAX_PAYLOAD:
+        raise WireError(f"payload too large: {len(raw)} bytes > {MAX_PAYLOAD}")
     try:
-        obj = msgpack.unpackb(to_bytes(payload), raw=False)
-    except Exception:
-        return None
+        obj = msgpack.unpackb(raw, raw=False)
+    except Exception as exc:
+        raise WireError(f"undecodable payload: not msgpack ({type(exc).__name__}: {exc})") from None
     if isinstance(obj, dict):
         obj = obj.get("t", obj.get("time"))
-    if isinstance(obj, (int, float)) and not isinstance(obj, bool):
-        return float(obj)
-    return None
+    if not isinstance(obj, (int, float)) or isinstance(obj, bool):
+        raise WireError(f"no simulation time: expected a map with a number `t`, got {type(obj).__name__}")
+    if not math.isfinite(obj):
+        raise WireError(f"simulation time must be finite, got {obj!r}")
+    return float(obj)
 
 
 class Behaviour:
@@ -257,6 +265,7 @@ class MachineRuntime:
         self.activity_every = 0.25  # s: a status for a new activity text at most this often
         self._last_status_at = 0.0
         self._logged_bad: set[int] = set()
+        self.bad_inputs = 0  # bus samples and queries refused (undecodable, against the schema)
         self._started = False
 
     # ------------------------------------------------------------------ helpers
@@ -333,11 +342,18 @@ class MachineRuntime:
         return False
 
     # ------------------------------------------------------------------ bus callbacks
+    def _bad_input(self, what: str, err: Exception) -> None:
+        """Count a refused sample or query; log the first few and then every 100th (a peer
+        that keeps sending garbage must not flood the log)."""
+        self.bad_inputs += 1
+        if self.bad_inputs <= 10 or self.bad_inputs % 100 == 0:
+            log.warning("%s: ignored %s (%d so far): %s", self.machine, what, self.bad_inputs, err)
+
     def _on_sup_state(self, sample) -> None:
         try:
             st = SupervisorState.decode(sample.payload)
         except WireError as exc:
-            log.warning("%s: ignoring a bad supervisor state publication: %s", self.machine, exc)
+            self._bad_input("a bad supervisor state publication", exc)
             return
         with self._lock:
             if self._published is None or st.seq >= self._published.seq:
@@ -345,9 +361,10 @@ class MachineRuntime:
         self._wake.set()
 
     def _on_clock(self, sample) -> None:
-        t = clock_value(sample.payload)
-        if t is not None:
-            self._sim_t = t
+        try:
+            self._sim_t = clock_value(sample.payload)
+        except WireError as exc:
+            self._bad_input("a bad sim/clock sample", exc)
 
     def _on_physics_alive(self, sample) -> None:
         self._physics_alive = sample.kind == zenoh.SampleKind.PUT
@@ -379,11 +396,15 @@ class MachineRuntime:
         self._wake.set()
 
     def _on_command(self, query) -> None:
+        own = keys.machine_command(self.cell, self.machine)
         try:
             payload = query.payload
             try:
+                if str(query.key_expr) != own:  # a wildcard would command every machine it matches
+                    raise WireError(f"a command goes to one machine: query exactly {own}, not {query.key_expr}")
                 cmd = MachineCommand.decode(b"" if payload is None else to_bytes(payload))
             except WireError as exc:
+                self._bad_input("a bad command", exc)
                 reply = MachineCommandReply(accepted=False, reason=f"bad command: {exc}", state=self.state,
                                             state_name=self.state_name(self.state))
             else:

@@ -71,7 +71,7 @@ def decode(cls: type[M], payload: Any) -> M:
     if not isinstance(obj, dict):
         raise WireError(f"expected a msgpack map, got {type(obj).__name__}")
     version = obj.get("v", PROTOCOL_VERSION)
-    if version != PROTOCOL_VERSION:
+    if type(version) is not int or version != PROTOCOL_VERSION:  # True and 1.0 equal 1, but are no version
         raise WireError(f"unsupported protocol version {version!r} (this service speaks v{PROTOCOL_VERSION})")
     try:
         return cls.model_validate(obj)

@@ -10,7 +10,8 @@ Keys (cell `{cell}`, robot `{robot}`, conveyor `{conveyor}`):
   publishes   sim/clock, body/{robot}/state (every 20 ms of sim time, at most 100/s of
               wall time), conveyor/{conveyor}/state (same cadence)
   subscribes  body/{robot}/cmd, conveyor/{conveyor}/cmd
-  queryables  sim/spawn_box, sim/reset_robot, sim/fault, sim/snapshot (PNG bytes)
+  queryables  sim/spawn_box, sim/reset_robot, sim/fault, sim/snapshot (PNG bytes); the
+              first three change the world and refuse a query on a wildcard key
   liveliness  alive/physics
 
 A walking command is a lease: without a new one for `cmd_timeout` s of sim time the body
@@ -49,6 +50,8 @@ log = logging.getLogger("overseer.physics")
 STEPS_PER_TICK = 5  # mj_steps between looks at the bus (10 ms of sim time)
 MAX_WALL_RATE = 100.0  # Hz, cap on state publications in wall time
 QUERY_TIMEOUT = 10.0  # s a queryable waits for the simulation thread
+ACTIONS = ("spawn_box", "reset_robot", "fault")  # the queries that change the world (snapshot only looks)
+EMPTY_MAP = b"\x80"  # msgpack {}: what a query without payload asks for
 
 
 @dataclass
@@ -118,12 +121,20 @@ class PhysicsService:
             self._belt_cmd = cmd
 
     def _query_handler(self, kind: str, cls) -> Callable:
+        own = keys.sim_query(self.cell, kind)
+
         def handle(query) -> None:
             key = str(query.key_expr)
+            if kind in ACTIONS and key != own:
+                err = WireError(f"{kind} changes the world: query exactly {own}, not {key} "
+                                "(a wildcard would act on every queryable it matches)")
+                self._bad(f"{kind} request", err)
+                query.reply_err(SimReply(ok=False, reason=str(err)).encode())
+                return
             try:
                 payload = query.payload
                 raw = to_bytes(payload) if payload is not None else b""
-                request = cls() if not raw else decode(cls, raw)
+                request = decode(cls, raw or EMPTY_MAP)  # no payload = no fields: the same reasons
             except WireError as err:
                 self._bad(f"{kind} request", err)
                 query.reply_err(SimReply(ok=False, reason=str(err)).encode())

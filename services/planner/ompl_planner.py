@@ -84,6 +84,11 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _wrap_yaw(yaw: float | None) -> float | None:
+    """A request's yaw in [-pi, pi) (None, and a non-finite yaw the end checks refuse, as given)."""
+    return _wrap(yaw) if yaw is not None and math.isfinite(yaw) else yaw
+
+
 class Planner:
     """Plans on one map; reuse it across queries (the OMPL space is rebuilt per query,
     the map arrays are shared)."""
@@ -182,6 +187,8 @@ class Planner:
         with the asked start, and its first motion (to that free pose) is the one motion
         not checked against the map: see PlanResult.start_offset."""
         t0 = time.perf_counter()
+        # any finite yaw means the heading it names; OMPL's SE(2) takes only [-pi, pi]
+        start, goal = (tuple(p[:2]) + (_wrap_yaw(p[2]),) for p in (start, goal))
         try:
             if start_tolerance > 0 and self._start_blocked(start):
                 snapped = self._snap(start, start_tolerance)

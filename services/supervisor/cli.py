@@ -20,10 +20,12 @@ import threading
 
 from services.common.session import BusOptions, add_bus_arguments, open_session
 
-#: transmission batches queued per link at data priority (Zenoh's default: 2).  Every reply
-#: ends with an express ResponseFinal that closes a batch, so under load two queued batches
-#: fill after two decisions and the decision thread waits for the bus (the submissions'
-#: BLOCK congestion control) instead of deciding; 16 measured ~10 % more decisions/s.
+#: transmission batches queued per link at data priority (Zenoh's default: 2).  A client that
+#: submits express (an outside tool's choice; ours do not, see `submission_querier`) gets
+#: every reply's final as an express message that closes a batch: under load two queued
+#: batches fill after two decisions and the decision thread waits for the bus instead of
+#: deciding; 16 measured ~10 % more decisions/s with express submissions.  With our own
+#: clients it makes no measurable difference (6 alternating runs, 2 vs 16: noise ±1,500/s).
 TX_QUEUE_DATA = 16
 
 
