@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 import threading
 import time
 from pathlib import Path
@@ -55,7 +56,7 @@ class DeliverBody(BaseModel):
 
 class AckBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    machine: str | None = None
+    machine: str | None = Field(default=None, max_length=64)
     operator: str = Field(default="dashboard", max_length=64)
 
 
@@ -80,10 +81,42 @@ def error(status: int, reason: str) -> JSONResponse:
     return JSONResponse({"error": reason}, status_code=status)
 
 
+def _finite(obj):
+    """`obj` with every NaN or infinity replaced by None (JSON has no such numbers)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def json_text(obj) -> str:
+    """Valid JSON for the page, whatever came from the bus: a NaN in a machine's status or
+    the clock (which the wire format allows) goes out as null instead of breaking the view."""
+    try:
+        return json.dumps(obj, allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(obj), allow_nan=False)
+
+
+async def _read_body(request: Request) -> bytes:
+    """The body, read no further than MAX_BODY (a client may stream gigabytes, or not say how many)."""
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > MAX_BODY:
+        raise BadRequest(413, f"body too large: {int(declared)} bytes > {MAX_BODY}")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > MAX_BODY:
+            raise BadRequest(413, f"body too large: more than {MAX_BODY} bytes")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
 async def _body(request: Request, model: type[BaseModel]) -> BaseModel:
-    raw = await request.body()
-    if len(raw) > MAX_BODY:
-        raise BadRequest(413, f"body too large: {len(raw)} bytes > {MAX_BODY}")
+    raw = await _read_body(request)
     if not raw.strip():
         return model()
     ctype = request.headers.get("content-type", "application/json").split(";")[0].strip()
@@ -93,6 +126,8 @@ async def _body(request: Request, model: type[BaseModel]) -> BaseModel:
         obj = json.loads(raw)
     except (ValueError, UnicodeDecodeError) as exc:
         raise BadRequest(400, f"the body is not JSON: {exc}") from None
+    except RecursionError:
+        raise BadRequest(400, "the body is not JSON the API takes: nested too deeply") from None
     if not isinstance(obj, dict):
         raise BadRequest(400, f"the body must be a JSON object, got {type(obj).__name__}")
     try:
@@ -114,7 +149,7 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
     async def api_view(request: Request) -> Response:
         v = await run_in_threadpool(view.view)
         v["floorplan"] = floorplan.info() if floorplan else {"ready": False, "error": "no floor plan"}
-        return JSONResponse(v)
+        return Response(json_text(v), media_type="application/json")
 
     async def api_graphs(request: Request) -> Response:
         return JSONResponse({
@@ -136,7 +171,7 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
         return n
 
     async def api_log(request: Request) -> Response:
-        return JSONResponse({"entries": view.log_since(_after(request))})
+        return Response(json_text({"entries": view.log_since(_after(request))}), media_type="application/json")
 
     async def api_events(request: Request) -> Response:
         after = _after(request)
@@ -157,13 +192,13 @@ def build_app(view: CellView, graphs: dict[str, Graph], floorplan: FloorPlan | N
                     return
                 for e in view.log_since(sent_log):
                     sent_log = e["id"]
-                    yield f"event: log\nid: {e['id']}\ndata: {json.dumps(e)}\n\n"
+                    yield f"event: log\nid: {e['id']}\ndata: {json_text(e)}\n\n"
                 now = time.monotonic()
                 if view.version != last_version or now - last_sent >= 1.0:
                     last_version, last_sent = view.version, now
                     v = await run_in_threadpool(view.view)
                     v["floorplan"] = floorplan.info() if floorplan else {"ready": False, "error": "no floor plan"}
-                    yield f"event: view\ndata: {json.dumps(v)}\n\n"
+                    yield f"event: view\ndata: {json_text(v)}\n\n"
                 await asyncio.sleep(0.15)
 
         return StreamingResponse(stream(), media_type="text/event-stream",
