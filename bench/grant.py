@@ -237,7 +237,7 @@ def draw_cdf(path: str, raw: list[float], grant: list[float], sync: list[float],
     ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("latency (ms)")
     ax.set_ylabel("fraction of requests")
-    ax.set_title(f"overseer supervisor grant latency; {note}", fontsize=9)
+    ax.set_title(f"overseer supervisor grant latency\n{note}", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
