@@ -184,6 +184,11 @@ PROTOCOL_NOTES = """
 - Each machine has a rate limit (token bucket, default 200/s, bursts of 100).
 - `state` publications coalesce: one per group commit (the intermediate states of one
   commit are in the log).
+- How to submit (what `SupervisorClient` does): a querier with congestion control BLOCK
+  (a submission is never dropped on a busy link; the reply takes the query's QoS) and
+  *not* express, so that submissions and replies that queue up share transmission frames
+  (a lone one still leaves at once); several in flight per machine are fine, answered in
+  order of arrival.
 
 **Decision codes** (`Decision.code`):
 
