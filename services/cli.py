@@ -35,7 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("services.bringup.up_cli", "start the whole cell as separate processes and run a delivery"),
     "chaos": ("services.bringup.chaos_cli", "run deliveries while killing services and injecting faults"),
     "health": ("services.bringup.health_cli", "exit 0 if a service's liveliness token is on the bus"),
-    "bench": ("services.bench_cli", "run a benchmark (synthesis, grant, physics, planner)"),
+    "bench": ("services.bench_cli", "run a benchmark (synthesis, grant, physics, locomotion, planner)"),
     "dashboard": ("services.dashboard.cli", "serve the live web dashboard of a cell"),
 }
 

@@ -37,13 +37,13 @@ KILLABLE = ("supervisor", "physics", "planner", "conveyor", "first_task", "secon
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cell", default="paper")
-    parser.add_argument("--trials", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cell", default="paper", help="cell name (default: %(default)s)")
+    parser.add_argument("--trials", type=int, default=3, help="deliveries to run (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the kill and fault schedule (default: %(default)s)")
     parser.add_argument("--kill", type=_names(KILLABLE, "service"), default=DEFAULT_KILL,
                         help=f"services to SIGKILL (default: {','.join(DEFAULT_KILL)}; 'physics' resets the "
                              f"world, since the simulation keeps no state across restarts)")
-    parser.add_argument("--kills-per-trial", type=int, default=2)
+    parser.add_argument("--kills-per-trial", type=int, default=2, help="SIGKILLs per trial (default: %(default)s)")
     parser.add_argument("--faults", type=_names(tuple(FAULTS), "fault"), default=tuple(FAULTS),
                         help="failure branches to provoke, one per trial in turn: first (0->17), box (2->15), "
                              "second (4->23); '' for none")
@@ -52,8 +52,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="liveness bound: seconds for each delivery (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: out/chaos-<timestamp>)")
     parser.add_argument("--compose", action="store_true",
-                        help="run the cell with docker compose and kill containers (build the image first: "
-                             "docker/build-image.sh)")
+                        help="run the cell with docker compose and SIGKILL the service's process inside its container "
+                             "(build the image first: docker/build-image.sh)")
     parser.add_argument("-v", "--verbose", action="store_true", help="stream every event of every trial")
 
 

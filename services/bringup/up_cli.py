@@ -41,7 +41,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=None, help="model name or file for the supervisor (default: the cell)")
     parser.add_argument("--until", choices=["delivered", "ready"], default=None,
                         help="exit once delivered (event 13 accepted) or once every service is alive")
-    parser.add_argument("--rate", type=_rate, default="1", help="simulation speed: 1 (real time), N, or max")
+    parser.add_argument("--rate", type=_rate, default="1", help="simulation speed: 1 (real time), N, or max (default: %(default)s)")
     parser.add_argument("--timeout", type=float, default=900.0,
                         help="seconds until --until must hold, from the start (default: %(default)s)")
     parser.add_argument("--ready-timeout", type=float, default=180.0,
@@ -52,8 +52,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--services", default=None,
                         help="comma-separated subset to start (default: every available service)")
     parser.add_argument("--no-snapshots", action="store_true", help="do not take the Figure 6 pictures")
-    parser.add_argument("--first-goal", default=None, help="X,Y passed to overseer deliver")
-    parser.add_argument("--second-goal", default=None, help="X,Y passed to overseer deliver")
+    parser.add_argument("--first-goal", default=None,
+                        help="X,Y[,YAW] passed to overseer deliver (default: the world's site first_goal)")
+    parser.add_argument("--second-goal", default=None,
+                        help="X,Y[,YAW] passed to overseer deliver (default: the world's site second_goal)")
 
 
 def run(args: argparse.Namespace) -> int:
