@@ -49,7 +49,9 @@ def resolve(end: Pose2 | str, tmap: TraversabilityMap, what: str) -> tuple[float
         site = tmap.sites.get(end)
         if site is None:
             names = ", ".join(sorted(tmap.sites)) or "none"
-            raise LookupError(f"unknown_site: {what} {end!r} is not a site of the world (sites: {names})")
+            # a name of up to 64 KiB fits in a request; its whole echo would not fit in the reply
+            shown = repr(end) if len(end) <= 64 else f"{end[:64]!r}... ({len(end)} characters)"
+            raise LookupError(f"unknown_site: {what} {shown} is not a site of the world (sites: {names})")
         return site[0], site[1], site[3]
     return end.x, end.y, end.yaw
 

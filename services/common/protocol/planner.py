@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 from services.common.wire import Message
 
@@ -33,9 +33,6 @@ PlanCode = Literal["", "bad_request", "unknown_site", "bad_budget", "start_outsi
                    "start_in_obstacle", "goal_in_obstacle", "unreachable", "timeout", "busy", "internal"]
 
 
-MAX_SITE_NAME = 64  # characters
-
-
 class Pose2(BaseModel):
     """A robot pose on the floor plan; yaw None = any."""
 
@@ -51,8 +48,8 @@ class PlanRequest(Message):
 
     KEY: ClassVar[str] = "overseer/{cell}/planner/plan"
 
-    start: Pose2 | str = Field(description="a pose, or the name of a site of the world (1 to 64 characters)")
-    goal: Pose2 | str = Field(description="a pose, or the name of a site of the world (1 to 64 characters)")
+    start: Pose2 | str = Field(description="a pose, or the name of a site of the world")
+    goal: Pose2 | str = Field(description="a pose, or the name of a site of the world")
     budget_s: float = Field(default=2.0, allow_inf_nan=False, le=30.0,
                             description="planning time budget, seconds (> 0, at most 30)")
     start_tolerance: float = Field(
@@ -60,14 +57,6 @@ class PlanRequest(Message):
         description="m; if the footprint at start does not fit (a robot that drifted against the belt "
                     "while docking), plan from the nearest free pose within this distance instead; the "
                     "path still begins at start, and its first motion is not checked (see start_offset)")
-
-    @field_validator("start", "goal")
-    @classmethod
-    def _site_name(cls, end: Pose2 | str) -> Pose2 | str:
-        """A longer name is no site of a world file, and its echo would make a reply too large."""
-        if isinstance(end, str) and not 1 <= len(end) <= MAX_SITE_NAME:
-            raise ValueError(f"a site name has 1 to {MAX_SITE_NAME} characters, got {len(end)}")
-        return end
 
 
 class Waypoint(BaseModel):
