@@ -27,6 +27,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from pydantic import ValidationError
+
 from services.common import keys
 from services.common.protocol.physics import (
     BodyCommand,
@@ -210,9 +212,15 @@ class PhysicsService:
         body = sim.body.state()
         belt = sim.conveyor.state()
         belt["box_on_tray"] = body["box_on_tray"]
-        self._pub_clock.put(SimClock(t=sim.time, rate=self.measured_rate).encode())
-        self._pub_body.put(BodyState(**body).encode())
-        self._pub_belt.put(ConveyorState(**belt).encode())
+        try:
+            clock = SimClock(t=sim.time, rate=self.measured_rate)
+            state, belt_state = BodyState(**body), ConveyorState(**belt)
+        except ValidationError as err:  # a non-finite state (a diverged simulation): not sent, not fatal
+            self._bad("a simulation state that is not finite (not published)", err)
+            return
+        self._pub_clock.put(clock.encode())
+        self._pub_body.put(state.encode())
+        self._pub_belt.put(belt_state.encode())
 
     def stop(self) -> None:
         self._stop.set()

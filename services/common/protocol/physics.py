@@ -12,18 +12,22 @@ from __future__ import annotations
 
 from typing import ClassVar, Literal, Optional
 
-from pydantic import Field
+from pydantic import ConfigDict, Field
 
 from services.common.wire import Message
 
 Mode = Literal["walk", "stand", "lie"]
 Floor = Literal["first", "stairs", "second"]
+#: the state publications: every float finite (a NaN pose or time would stall the machines'
+#: timers and trackers; a subscriber refuses it at decoding, with the field's name)
+FINITE = ConfigDict(allow_inf_nan=False)
 
 
 class SimClock(Message):
     """Simulation time; every service that needs time in the cell uses this one."""
 
     KEY: ClassVar[str] = "overseer/{cell}/sim/clock"
+    model_config = FINITE
     t: float
     rate: float = Field(description="achieved speed relative to real time over the last second")
 
@@ -46,6 +50,7 @@ class BodyState(Message):
     """The robot's detected state (never declared by its controller)."""
 
     KEY: ClassVar[str] = "overseer/{cell}/body/{robot}/state"
+    model_config = FINITE
     t: float
     x: float
     y: float
@@ -76,6 +81,7 @@ class ConveyorState(Message):
     """Belt speed and the box, as the conveyor's sensors would report them."""
 
     KEY: ClassVar[str] = "overseer/{cell}/conveyor/{conveyor}/state"
+    model_config = FINITE
     t: float
     speed: float = Field(description="commanded belt speed, m/s")
     measured_speed: float = Field(description="mean roller surface speed, m/s")
