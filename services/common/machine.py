@@ -22,7 +22,9 @@ runtime owns every exchange with the supervisor, so a behaviour cannot break the
   same seq until a decision comes back.
 * It publishes `MachineStatus` on `machine/{id}/status`, declares the liveliness token
   `alive/{id}`, and answers operator commands on `machine/{id}/command` through the
-  current behaviour's `on_command`.
+  current behaviour's `on_command` (a command on a wildcard key is refused).  Bad input
+  from the bus (commands, `sim/clock`, supervisor publications) is refused with its
+  reason, counted in `bad_inputs` and logged throttled; it changes nothing.
 
 Time is simulation time from `sim/clock` when that is published (the physics service),
 wall-clock monotonic time otherwise; behaviours read it from `ctx.now()`.  A submission's

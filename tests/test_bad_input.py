@@ -1,0 +1,353 @@
+"""Bad input to the services other than the supervisor: a precise reason, and nothing changes.
+
+Real Zenoh router on loopback; a real `overseer physics` process in one cell; in another
+the real supervisor process, the planner service, the first task's machine service (the
+generic runtime with the robot's behaviours) and the dashboard's web application under
+uvicorn, each in this process so the test can look at its state.  Each test sends what a
+broken or hostile peer would, checks the reason it gets back (or that the sample was
+ignored), then that state did not move and a valid request still works.  The wire
+format's own errors (undecodable bytes, wrong shape, extra fields, versions, size) are in
+test_bus.py, the first malformed physics payloads in test_physics_service.py; these are
+the gaps an audit found beyond them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+import uuid
+
+import httpx
+import msgpack
+import pytest
+
+from des.model import load_cell
+from services.common import keys
+from services.common.machine import MachineRuntime, load_automaton
+from services.common.protocol.machine import Goal, MachineCommand, MachineCommandReply, MachineStatus
+from services.common.protocol.physics import BodyCommand, BodyState, ConveyorState, FaultRequest, SimReply
+from services.common.protocol.planner import Pose2
+from services.common.session import free_port, wait_for_port
+from services.planner.client import PlannerClient
+from services.planner.heightmap import load_or_build
+from services.planner.ompl_planner import Planner
+from services.planner.quiet import silence_leak_report
+from services.planner.service import PlannerService, world_for_cell
+from services.conveyor.belt import SimBelt
+from services.robot.body import SimBody
+from services.robot.places import load_places, world_file
+from services.robot.tasks import Kit, RobotConfig, first_task_behaviours
+from services.robot.tasks import PlannerClient as TaskPlanner
+from services.supervisor.client import SupervisorClient
+from services.supervisor.process import SupervisorProcess
+from tests.services_helpers import REPO, wait
+
+silence_leak_report()  # OMPL's nanobind leak report at exit is noise, not a test result
+
+
+class Latest:
+    """The newest decoded sample on a key."""
+
+    def __init__(self, session, key, cls):
+        self.cls, self.msg = cls, None
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample):
+        self.msg = self.cls.decode(sample.payload)
+
+
+def _get(session, key, payload=None, timeout=10.0):
+    """[(ok, payload bytes)] of every reply to one query."""
+    kw = {"timeout": timeout} if payload is None else {"timeout": timeout, "payload": payload}
+    return [(True, r.ok.payload.to_bytes()) if r.ok is not None else (False, r.err.payload.to_bytes())
+            for r in session.get(key, **kw)]
+
+
+@pytest.fixture(scope="module")
+def world(module_router, tmp_path_factory):
+    """Cell `a`: the physics process (robot lying, so a stray reset would show).  Cell `b`:
+    supervisor process, planner service, first task, dashboard (no physics: the clock is the test's)."""
+    logdir = tmp_path_factory.mktemp("bad_input")
+    a, b = "ba" + uuid.uuid4().hex[:6], "bb" + uuid.uuid4().hex[:6]
+    physics_log = open(logdir / "physics.log", "w")
+    physics = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "physics", "--cell", a, "--world", "paper", "--connect",
+         module_router.endpoint, "--rate", "2", "--controller", "pd"],
+        cwd=REPO, stdout=physics_log, stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": "osmesa"})
+    sup = SupervisorProcess(module_router.endpoint, logdir / "journal.sqlite", cell=b, model="paper")
+    stack: list = []
+    try:
+        with module_router.session() as s, module_router.session() as s_svc:
+            planner = PlannerService(s_svc, b, Planner(load_or_build(world_for_cell("paper"))))
+            planner.start()
+            stack.append(planner.stop)
+            sup.wait_ready(s)
+            body = SimBody(s_svc, b)
+            body.start()
+            stack.append(body.close)
+            kit = Kit(body=body, planner=TaskPlanner(s_svc, b), places=load_places(str(world_file("paper"))),
+                      config=RobotConfig())
+            rt = MachineRuntime(s_svc, b, "first_task", load_automaton("paper", "first_task"),
+                                first_task_behaviours(kit))
+            rt.start()
+            stack.append(rt.stop)
+            assert rt.wait_started(), rt.waiting
+            dash = _Dashboard(b, module_router.options())
+            stack.append(dash.close)
+            body_a = Latest(s, keys.body_state(a, "robot"), BodyState)
+            belt_a = Latest(s, keys.conveyor_state(a, "belt"), ConveyorState)
+            s.put(keys.body_cmd(a, "robot"), BodyCommand(mode="lie").encode())
+            wait(lambda: physics.poll() is None and body_a.msg is not None and body_a.msg.mode == "lie"
+                 and belt_a.msg is not None and belt_a.msg.box_present, 90, what="the physics service, robot lying")
+            yield {"s": s, "a": a, "b": b, "physics": physics, "body": body_a, "belt": belt_a, "rt": rt,
+                   "sim_body": body,
+                   "planner": planner, "sites": planner.planner.map.sites, "dash": dash,
+                   "client": SupervisorClient(s, b, timeout=5)}
+            assert physics.poll() is None, "the physics service died"
+            for stop in reversed(stack):
+                stop()
+            stack.clear()
+    finally:
+        for stop in reversed(stack):
+            stop()
+        sup.close()
+        physics.terminate()
+        try:
+            physics.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            physics.kill()
+            physics.wait()
+        physics_log.close()
+
+
+class _Dashboard:
+    """The dashboard's application over a started CellView, served by uvicorn on a free port."""
+
+    def __init__(self, cell: str, options):
+        import uvicorn
+
+        from services.dashboard.app import build_app
+        from services.dashboard.view import CellView
+
+        self.view = CellView(load_cell("paper"), cell, options).start()
+        self.stopping = threading.Event()
+        port = free_port()
+        self.server = uvicorn.Server(uvicorn.Config(build_app(self.view, {}, None, self.stopping), host="127.0.0.1",
+                                                    port=port, log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        wait_for_port("127.0.0.1", port, timeout=20)
+        self.http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=15)
+        wait(lambda: self.http.get("/api/view").json()["supervisor"]["reachable"], 20, what="the view's supervisor")
+
+    def close(self) -> None:
+        self.http.close()
+        self.stopping.set()
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+        self.view.stop()
+
+
+# --- physics --------------------------------------------------------------------------------
+def test_physics_world_changing_queries_refuse_wildcard_keys(world):
+    """`sim/*` matches every queryable of the physics service: without the check an empty
+    query stood the lying robot up and replaced the box, a knock_box payload knocked it."""
+    s, a, body, belt = world["s"], world["a"], world["body"], world["belt"]
+    before = belt.msg
+    wildcard = keys.sim_query(a, "spawn_box").rsplit("/", 1)[0] + "/*"
+    for payload in (None, FaultRequest(kind="knock_box").encode()):
+        replies = _get(s, wildcard, payload)
+        refused = [SimReply.decode(raw).reason for ok, raw in replies if not ok and b"query exactly" in raw]
+        assert len(refused) == 3, replies
+        assert all(f"not {wildcard}" in r and "wildcard" in r for r in refused), refused
+        assert {r.split(" ", 1)[0] for r in refused} == {"spawn_box", "reset_robot", "fault"}
+    time.sleep(1.0)
+    after = belt.msg
+    assert body.msg.mode == "lie", "the robot was stood up"
+    assert math.hypot(after.box_x - before.box_x, after.box_y - before.box_y) < 0.01, (before, after)
+    # the exact key still acts
+    ok, raw = _get(s, keys.sim_query(a, "fault"), FaultRequest(kind="knock_box").encode())[0]
+    assert ok and SimReply.decode(raw).ok
+    wait(lambda: math.hypot(belt.msg.box_x - before.box_x, belt.msg.box_y - before.box_y) > 0.05, 10,
+         what="the knocked box to move")
+    assert _get(s, keys.sim_query(a, "spawn_box"))[0][0]
+
+
+@pytest.mark.parametrize("name, payload, reason", [
+    ("fault", None, "invalid FaultRequest: kind: Field required"),  # was pydantic's multi-line dump
+    ("fault", b"", "invalid FaultRequest: kind: Field required"),
+    ("spawn_box", msgpack.packb({"v": True}), "unsupported protocol version True"),  # True == 1 in Python
+    ("reset_robot", msgpack.packb({"v": 1.0}), "unsupported protocol version 1.0"),
+], ids=["fault-no-payload", "fault-empty", "spawn-v-true", "reset-v-float"])
+def test_physics_query_reasons_are_the_wire_formats(world, name, payload, reason):
+    s, a, body = world["s"], world["a"], world["body"]
+    [(ok, raw)] = _get(s, keys.sim_query(a, name), payload)
+    got = SimReply.decode(raw)
+    assert not ok and not got.ok and got.reason.startswith(reason), got.reason
+    assert "errors.pydantic.dev" not in got.reason
+    time.sleep(0.3)
+    assert body.msg.mode == "lie" and world["physics"].poll() is None
+
+
+# --- planner --------------------------------------------------------------------------------
+def test_planner_takes_any_finite_yaw(world):
+    """A goal yaw of 3*pi/2 is the heading -pi/2; OMPL's SE(2) takes only [-pi, pi], so it
+    used to burn the whole budget and answer `timeout`."""
+    client = PlannerClient(world["s"], world["b"])
+    gx, gy, _, gyaw = world["sites"]["first_goal"]
+    for yaw in (gyaw + 2 * math.pi, gyaw - 4 * math.pi):
+        reply = client.plan("robot_start", Pose2(x=gx, y=gy, yaw=yaw), budget_s=3.0)
+        assert reply.ok, reply.reason
+        assert math.isclose(reply.waypoints[-1].yaw, gyaw, abs_tol=1e-6)
+    sx, sy, _, syaw = world["sites"]["robot_start"]
+    reply = client.plan(Pose2(x=sx, y=sy, yaw=syaw + 2 * math.pi), "first_goal", budget_s=3.0)
+    assert reply.ok and -math.pi <= reply.waypoints[0].yaw <= math.pi, reply.reason
+
+
+def test_planner_unknown_site_reply_fits_on_the_wire(world):
+    """A 64 KiB site name fits in a request, but its whole echo in `unknown_site` did not fit
+    in the reply: the client got `payload too large` instead of an answer."""
+    client, served = PlannerClient(world["s"], world["b"]), world["planner"].served
+    name = "x" * 65_400
+    reply = client.plan_raw(msgpack.packb({"start": name, "goal": "first_goal", "budget_s": 1.0}), timeout=10)
+    assert not reply.ok and reply.code == "unknown_site"
+    assert reply.reason.startswith(f"unknown_site: start {name[:64]!r}... (65400 characters) is not a site of "
+                                   "the world (sites: belt_end, "), reply.reason[:200]
+    wait(lambda: world["planner"].served == served + 1, 5, what="the worker to count it")
+    assert client.plan("robot_start", "first_goal", budget_s=3.0).ok
+
+
+# --- machine runtime (first task) -------------------------------------------------------------
+def test_machine_ignores_bad_clock_samples_and_says_so_throttled(world, caplog):
+    s, b, rt = world["s"], world["b"], world["rt"]
+    s.put(keys.sim_clock(b), msgpack.packb({"t": 12.5, "rate": 1.0}))
+    wait(lambda: rt.now() == 12.5, 5, what="the good clock sample")
+    bad = [msgpack.packb({"t": float("nan"), "rate": 1.0}), msgpack.packb({"t": float("inf")}),
+           msgpack.packb({"t": "soon"}), msgpack.packb({"t": True}), b"\xc1", b"\x80" * 70_000]
+    n0 = rt.bad_inputs
+    with caplog.at_level(logging.WARNING, logger="overseer.machine"):
+        for i in range(150):
+            s.put(keys.sim_clock(b), bad[i % len(bad)])
+        wait(lambda: rt.bad_inputs >= n0 + 150, 10, what="every bad sample counted")
+    assert rt.now() == 12.5  # a NaN time would have stopped every timer of the behaviours
+    lines = [r.getMessage() for r in caplog.records if "sim/clock" in r.getMessage()]
+    assert 1 <= len(lines) <= 12, len(lines)  # logged, but not 150 times
+    assert any("simulation time must be finite, got nan" in m for m in lines), lines
+    assert any("payload too large: 70000 bytes" in m for m in lines), lines
+    s.put(keys.sim_clock(b), msgpack.packb({"t": 13.0, "rate": 1.0}))
+    wait(lambda: rt.now() == 13.0, 5, what="the next good clock sample")
+
+
+def test_robot_and_belt_sensors_ignore_states_that_are_not_finite(world):
+    """A NaN pose reached the robot's tracker and planner requests (each tick then raised);
+    BodyState and ConveyorState now refuse non-finite numbers at decoding, with the field."""
+    s, b, body = world["s"], world["b"], world["sim_body"]
+    good = BodyState(t=1.0, x=-3.0, y=-1.5, z=0.38, roll=0.0, pitch=0.0, yaw=0.0, vx=0.0, vy=0.0, vz=0.0, wz=0.0,
+                     height=0.38, tray_z=0.45, fallen=False, mode="stand", box_on_tray=False, floor="first",
+                     controller="pd")
+    s.put(keys.body_state(b, "robot"), good.encode())
+    wait(lambda: body.reading is not None and body.reading.t == 1.0, 5, what="the good body state")
+    n = body._bad
+    s.put(keys.body_state(b, "robot"), msgpack.packb({**good.model_dump(), "t": 2.0, "x": float("nan")}))
+    wait(lambda: body._bad == n + 1, 5, what="the NaN body state refused")
+    assert (body.reading.t, body.reading.x) == (1.0, -3.0)
+    belt = SimBelt(s, b)
+    belt.start()
+    try:
+        st = ConveyorState(t=1.0, speed=0.0, measured_speed=0.0, box_present=True, box_x=0.5)
+        s.put(keys.conveyor_state(b, "belt"), st.encode())
+        wait(lambda: belt.state is not None, 5, what="the good conveyor state")
+        s.put(keys.conveyor_state(b, "belt"),
+              msgpack.packb({**st.model_dump(), "t": 2.0, "box_quat": [math.inf, 0, 0, 0]}))
+        wait(lambda: belt._bad == 1, 5, what="the infinite conveyor state refused")
+        assert belt.state == st
+    finally:
+        belt.close()
+
+
+def _command(session, key, payload, timeout=5.0) -> MachineCommandReply:
+    [(ok, raw)] = _get(session, key, payload, timeout)
+    assert ok, raw
+    return MachineCommandReply.decode(raw)
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"\x80" * 70_000, "bad command: payload too large: 70000 bytes > 65536"),
+    (msgpack.packb({"action": "goal", "goal": {"x": float("nan"), "y": 0.0}}),
+     "bad command: invalid MachineCommand: goal.x: Input should be a finite number"),
+    (msgpack.packb({"action": "goal", "goal": {"x": 1.0, "y": 0.0, "z": 2.0}}),
+     "bad command: invalid MachineCommand: goal.z: Extra inputs are not permitted"),
+    (msgpack.packb({"action": "deliver", "v": True}), "bad command: unsupported protocol version True"),
+], ids=["over-64KiB", "nan-goal", "unknown-goal-key", "v-true"])
+def test_machine_commands_against_the_schema_change_nothing(world, payload, reason):
+    s, b, rt = world["s"], world["b"], world["rt"]
+    state, seq, memory = rt.state, world["client"].state().seq, dict(rt.ctx.memory)
+    reply = _command(s, keys.machine_command(b, "first_task"), payload)
+    assert not reply.accepted and reply.reason.startswith(reason) and reply.state_name == "Idle"
+    assert (rt.state, world["client"].state().seq, rt.ctx.memory) == (state, seq, memory)
+
+
+def test_machine_refuses_a_command_on_a_wildcard_key(world):
+    """`machine/*/command` reaches every machine: a `goal` there would set every task's goal."""
+    s, b, rt = world["s"], world["b"], world["rt"]
+    rt.ctx.memory.pop("goal", None)
+    wildcard = f"{keys.cell_root(b)}/machine/*/command"
+    cmd = MachineCommand(action="goal", goal=Goal(x=0.64, y=-3.6)).encode()
+    reply = _command(s, wildcard, cmd)
+    own = keys.machine_command(b, "first_task")
+    assert not reply.accepted and reply.reason == f"bad command: a command goes to one machine: query exactly " \
+                                                  f"{own}, not {wildcard}"
+    assert "goal" not in rt.ctx.memory and rt.state == 0
+    reply = _command(s, own, cmd)  # the machine's own key still works
+    assert reply.accepted and reply.reason == "first goal set to (0.64, -3.60)", reply.reason
+    assert rt.ctx.memory["goal"] == (0.64, -3.6, None)
+
+
+# --- dashboard HTTP API -----------------------------------------------------------------------
+def _strict_json(text: str):
+    def refuse(name):
+        raise AssertionError(f"not JSON: {name} in the response")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_dashboard_view_stays_json_when_the_bus_sends_nan(world):
+    """MachineStatus floats may be NaN on the wire; the view used to answer 500 for as long
+    as such a status was the newest of its machine."""
+    s, b, http = world["s"], world["b"], world["dash"].http
+    seq = world["client"].state().seq
+    s.put(keys.machine_status(b, "conveyor"), MachineStatus(
+        machine="conveyor", state=0, state_name="Idle", since=float("nan"), t=float("inf"), link="ok", seq=0,
+        supervisor_seq=0, submissions=0, detail={"speed": float("-inf")}).encode())
+    wait(lambda: world["dash"].view.status.get("conveyor") is not None, 5, what="the dashboard to take the status")
+    r = http.get("/api/view")
+    assert r.status_code == 200, r.text
+    status = _strict_json(r.text)["machines"]["conveyor"]["status"]
+    assert status["since"] is None and status["t"] is None and status["detail"] == {"speed": None}
+    with http.stream("GET", "/api/events") as events:
+        for line in events.iter_lines():
+            if line.startswith("data: "):
+                assert _strict_json(line[6:])["machines"]["conveyor"]["status"]["since"] is None
+                break
+    assert world["client"].state().seq == seq
+
+
+@pytest.mark.parametrize("content, status, reason", [
+    (b"[" * 5000 + b"]" * 5000, 400, "the body is not JSON the API takes: nested too deeply"),  # was a 500
+    (lambda: (b" " * 1024 for _ in range(1024)), 413, "body too large: more than 16384 bytes"),  # chunked
+    (json.dumps({"machine": "m" * 65}).encode(), 422, "machine: String should have at most 64 characters"),
+], ids=["nested-5000-deep", "chunked-1MiB", "ack-machine-65-chars"])
+def test_dashboard_refuses_bodies_it_cannot_take(world, content, status, reason):
+    http, seq = world["dash"].http, world["client"].state().seq
+    path = "/api/ack" if status == 422 else "/api/deliver"
+    r = http.post(path, content=content() if callable(content) else content,
+                  headers={"content-type": "application/json"})
+    assert r.status_code == status and reason in r.json()["error"], r.text
+    assert world["client"].state().seq == seq
+    assert http.get("/api/view").status_code == 200
