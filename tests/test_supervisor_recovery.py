@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -145,6 +146,36 @@ def test_retransmission_after_restart_returns_the_original_decision(router, tmp_
 def _run_cli(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
+
+
+def test_verify_reads_the_journal_of_a_running_and_of_a_killed_supervisor(router, tmp_path):
+    """`supervisor verify` only reads: it checks the chain while the supervisor writes it (no
+    "in use by another process"), and after kill -9 (WAL and shared-memory files left behind)."""
+    journal = tmp_path / "journal.sqlite"
+    with router.session() as session:
+        client = SupervisorClient(session, "paper", timeout=5)
+        sup = SupervisorProcess(router.endpoint, journal)
+        try:
+            sup.wait_ready(session)
+            for e in NOMINAL[:4]:
+                assert client.submit(OWNER[e], e).accepted
+            res = _run_cli("supervisor", "verify", "--journal", str(journal))
+            assert res.returncode == 0, res.stdout + res.stderr
+            assert "4 entries, hash chain intact" in res.stdout
+            assert client.submit(OWNER[NOMINAL[4]], NOMINAL[4]).accepted  # the writer was not disturbed
+            sup.kill()
+        finally:
+            client.close()
+            sup.close()
+    assert Path(f"{journal}-wal").exists()
+    res = _run_cli("supervisor", "verify", "--journal", str(journal))
+    assert res.returncode == 0 and "5 entries, hash chain intact" in res.stdout, res.stdout + res.stderr
+    res = _run_cli("supervisor", "verify", "--journal", str(tmp_path / "none.sqlite"))
+    assert res.returncode == 3 and "no journal at" in res.stderr
+    other = tmp_path / "other.sqlite"
+    sqlite3.connect(other).execute("CREATE TABLE t (x)").connection.close()
+    res = _run_cli("supervisor", "verify", "--journal", str(other))
+    assert res.returncode == 3 and "has no header (meta table)" in res.stderr, res.stderr
 
 
 def test_corrupted_journal_refused_by_the_process_and_repaired_on_request(router, tmp_path):

@@ -98,7 +98,7 @@ def _verify(args, model, path: str) -> int:
         return 3
     j = Journal(path, args.cell, model.digest)
     try:
-        j.open()
+        j.open_readonly()  # also while a supervisor writes it
         n = j.verify()
     except JournalError as exc:
         print(f"overseer supervisor verify: {exc}", file=sys.stderr)

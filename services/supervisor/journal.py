@@ -183,6 +183,23 @@ class Journal:
         rec.seconds = time.perf_counter() - t0
         return rec
 
+    def open_readonly(self) -> None:
+        """Open an existing journal for reading only, for `verify`: no lock, no WAL written ahead,
+        nothing created, so it works on the journal of a running supervisor (SQLite's WAL
+        gives the reader a consistent snapshot) or of a killed one."""
+        if not os.path.exists(self.path):
+            raise JournalError(f"no journal at {self.path}")
+        try:
+            self._db = sqlite3.connect(f"{Path(self.path).absolute().as_uri()}?mode=ro", uri=True,
+                                       isolation_level=None, check_same_thread=False, timeout=30)
+            self._check_meta(create=False)
+        except sqlite3.DatabaseError as exc:
+            self.close()
+            raise JournalError(f"journal {self.path} is unreadable ({exc})") from None
+        except JournalError:
+            self.close()
+            raise
+
     def _writer_connection(self) -> sqlite3.Connection:
         db = self._connect()
         db.execute("PRAGMA wal_autocheckpoint=0")  # the writer checkpoints itself, see checkpoint_if_due
@@ -229,9 +246,12 @@ class Journal:
         os.pwrite(fd, str(os.getpid()).encode(), 0)
         self._lock_fd = fd
 
-    def _check_meta(self) -> None:
+    def _check_meta(self, create: bool = True) -> None:
         db = self._db
-        meta = dict(db.execute("SELECT key, value FROM meta").fetchall())
+        has_meta = db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone()
+        meta = dict(db.execute("SELECT key, value FROM meta").fetchall()) if has_meta else {}
+        if not meta and not create:
+            raise JournalError(f"journal {self.path} has no header (meta table): not an overseer journal")
         if not meta:
             n = db.execute("SELECT COUNT(*) FROM journal").fetchone()[0]
             if n:
@@ -413,7 +433,8 @@ class Journal:
         return [Record.from_dict(msgpack.unpackb(b, raw=False)) for (b,) in rows]
 
     def verify(self) -> int:
-        """Check the whole chain from the first entry (offline tool); returns the entry count."""
+        """Check the whole chain from the first entry (after `open` or `open_readonly`); returns
+        the entry count."""
         saved = self.last_seq, self._chain
         try:
             self._verified(0, genesis(self.cell, self.model))
