@@ -10,7 +10,8 @@ import math
 
 from services.robot.body import Body, BodyReading
 from services.robot.places import load_places, world_file
-from services.robot.tasks import UNDOCK, Kit, PlanJob, RobotConfig, Walk
+from services.common.protocol.planner import PlanReply
+from services.robot.tasks import MAX_PLAN_BUDGET, UNDOCK, Kit, PlanJob, RobotConfig, Walk
 
 PLACES = load_places(str(world_file("paper")))
 DOCK = PLACES["dock"]
@@ -32,10 +33,17 @@ class ScriptedBody(Body):
 class Planner:
     def __init__(self):
         self.starts: list[tuple] = []
+        self.budgets: list[float] = []
+        self.replies: list[PlanReply] = []
 
     def plan_async(self, start, goal, budget, start_tolerance=0.0):
         self.starts.append(start)
-        return PlanJob()  # never answers: the test only looks at where planning starts
+        self.budgets.append(budget)
+        job = PlanJob()  # unanswered unless a reply is scripted: most tests look at where planning starts
+        if self.replies:
+            job.reply = self.replies.pop(0)
+            job.done.set()
+        return job
 
 
 class Ctx:
@@ -96,3 +104,19 @@ def test_backing_out_gives_up_after_stuck_s_and_plans_from_where_it_is():
     ctx.t += 0.1
     w.tick(ctx)
     assert planner.starts == [(DOCK.x, DOCK.y, DOCK.yaw)]
+
+
+def test_a_plan_that_ran_out_of_time_is_asked_again_with_twice_the_budget():
+    start = PLACES["robot_start"]
+    w, body, planner, ctx = walk_from(start.x, start.y, start.yaw)
+    w.kit.config.plan_attempts = 7
+    timeout = PlanReply(ok=False, code="timeout", reason="timeout: no path found within the budget of 1 s")
+    other = PlanReply(ok=False, code="busy", reason="busy: too many plan requests are waiting")
+    planner.replies = [timeout, timeout, other, timeout, timeout, timeout]
+    for _ in range(12):  # one tick asks, the next reads the reply
+        ctx.t += 1.1  # past the 1 s between attempts
+        w.tick(ctx)
+    base = RobotConfig().plan_budget
+    # doubled after each timeout, kept after another failure, capped
+    assert planner.budgets == [base, 2 * base, 4 * base, 4 * base, 8 * base, MAX_PLAN_BUDGET]
+    assert MAX_PLAN_BUDGET == 8 * base

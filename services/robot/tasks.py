@@ -47,6 +47,9 @@ STILL_V, STILL_W = 0.06, 0.12  # m/s, rad/s: the body counts as at rest below th
 UNDOCK = 0.6  # m: a walk that starts at the dock first backs out this far along the docking axis
 PATH_POINTS = 64  # most points of the followed path in a status (under 1 KiB of JSON)
 PATH_TOL = 0.02  # m: how far the published path may stray from the followed one
+#: s: a walk whose plan ran out of time asks again with twice the budget, up to this (on a
+#: busy machine BIT* can need more than the usual 1 s; a fixed budget would fail alike)
+MAX_PLAN_BUDGET = 8.0
 
 
 @dataclass
@@ -220,6 +223,7 @@ class Walk(RobotBehaviour):
         self.tracker: PurePursuit | None = None
         self.job: PlanJob | None = None
         self.attempts = 0
+        self.budget = self.kit.config.plan_budget
         self.start_tolerance = 0.0
         self.retry_at = 0.0
         self.arrived = False
@@ -311,7 +315,7 @@ class Walk(RobotBehaviour):
         if self.job is None:
             if now >= self.retry_at:
                 ctx.say("asking the planner for a path")
-                self.job = self.kit.planner.plan_async((r.x, r.y, r.yaw), self.goal, cfg.plan_budget,
+                self.job = self.kit.planner.plan_async((r.x, r.y, r.yaw), self.goal, self.budget,
                                                        self.start_tolerance)
             return None
         if not self.job.done.is_set():
@@ -329,6 +333,8 @@ class Walk(RobotBehaviour):
         reason = reply.reason if reply is not None else "no reply"
         if reply is not None and reply.code == "start_in_obstacle":
             self.start_tolerance = 0.3  # e.g. a docked robot that drifted against the belt: start nearby
+        elif reply is not None and reply.code == "timeout":
+            self.budget = min(2 * self.budget, MAX_PLAN_BUDGET)
         log.warning("planning failed (%d/%d): %s", self.attempts, cfg.plan_attempts, reason)
         if self.attempts >= cfg.plan_attempts:
             ctx.report(self.fail, why=f"no path: {reason}", **_pose(r))
