@@ -310,6 +310,27 @@ def test_machine_refuses_a_command_on_a_wildcard_key(world):
     assert rt.ctx.memory["goal"] == (0.64, -3.6, None)
 
 
+@pytest.mark.parametrize("goal, reason", [
+    (Goal(x=50.0, y=50.0), "the first goal cannot be reached: goal_outside_map: goal (50.000, 50.000) is outside "
+                           "the map x in [-5.30, 5.30), y in [-5.30, 5.30)"),
+    (Goal(x=0.64, y=-5.3), "the first goal cannot be reached: goal_in_obstacle: the footprint at goal (0.640, "
+                           "-5.300) overlaps a wall, an edge or a drop at every yaw"),
+], ids=["outside-the-map", "inside-the-south-wall"])
+def test_first_task_refuses_a_goal_no_walk_can_reach(world, goal, reason):
+    """A delivery to such a goal used to start (event 1 granted), walk into `no path` and end
+    in Fail; the planner's quick checks now refuse it before anything changes."""
+    s, b, rt, client = world["s"], world["b"], world["rt"], world["client"]
+    rt.ctx.memory.pop("goal", None)
+    seq = client.state().seq
+    own = keys.machine_command(b, "first_task")
+    reply = _command(s, own, MachineCommand(action="deliver", goal=goal).encode())
+    assert not reply.accepted and reply.reason.startswith(reason), reply.reason
+    time.sleep(0.3)
+    assert rt.state == 0 and not {"go", "goal"} & set(rt.ctx.memory) and client.state().seq == seq
+    reply = _command(s, own, MachineCommand(action="goal", goal=Goal(x=0.64, y=-3.6)).encode())
+    assert reply.accepted, reply.reason
+
+
 # --- dashboard HTTP API -----------------------------------------------------------------------
 def _strict_json(text: str):
     def refuse(name):

@@ -129,8 +129,9 @@ def test_the_first_task_completes_with_a_standin_ros2_robot(router, tmp_path):
 
 @pytest.mark.slow
 def test_a_real_robot_in_fail_waits_for_the_operators_ack(router, tmp_path):
-    """A ROS 2 body cannot be stood up by software: after a failure (here: a goal inside a wall,
-    no path) the first task waits in Fail until `overseer ack`, then requests 17."""
+    """A ROS 2 body cannot be stood up by software: after a failure (here: no planner, no path;
+    a goal inside a wall is refused up front) the first task waits in Fail until `overseer ack`,
+    then requests 17."""
     ns = "/robot2"
     with router.session() as session:
         c = Cell(router, session, tmp_path)
@@ -149,7 +150,11 @@ def test_a_real_robot_in_fail_waits_for_the_operators_ack(router, tmp_path):
 
             out = cli("ack")
             assert out.returncode == 1 and "nothing to acknowledge: no machine is in Fail" in out.stderr, out.stderr
-            out = cli("deliver", "--first-goal", "0.64,-5.3")  # beyond the south wall
+            out = cli("deliver", "--first-goal", "0.64,-5.3")  # beyond the south wall: refused, nothing changes
+            assert out.returncode == 1 and "goal_in_obstacle" in out.stderr, out.stderr
+            assert c.events() == []
+            c.procs["planner"].stop()  # without a planner the walk finds no path: a failure
+            out = cli("deliver")
             assert out.returncode == 0, out.stderr
             assert c.wait(lambda: c.events() == [1, 0], 60, every=0.3), c.logs()
             assert c.entries()[1].data["why"].startswith("no path")

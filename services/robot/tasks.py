@@ -1,7 +1,9 @@
 """The legged robot's two machines of the paper, as behaviours of the machine runtime.
 
 First task (M1: Idle, Walking, Docking, Fail):
-  Idle     waits for an operator goal (`overseer deliver`), then requests 1.
+  Idle     waits for an operator goal (`overseer deliver`), then requests 1; a goal the
+           planner says no walk can reach (outside the map, in a wall, not connected) is
+           refused at once (as is such a second goal), so nothing starts.
   Walking  plans from where the robot stands to the first goal (planner service), follows
            the path with velocity commands; on arrival requests 3.  A fall, no path, or
            no progress for `stuck_s` is reported as 0.
@@ -50,6 +52,9 @@ PATH_TOL = 0.02  # m: how far the published path may stray from the followed one
 #: s: a walk whose plan ran out of time asks again with twice the budget, up to this (on a
 #: busy machine BIT* can need more than the usual 1 s; a fixed budget would fail alike)
 MAX_PLAN_BUDGET = 8.0
+GOAL_CHECK_S = 3.0  # s: an operator's goal waits at most this long for the planner's word on it
+#: planner verdicts on a goal that no walk can change: such a goal is refused, and nothing changes
+GOAL_REFUSALS = ("goal_outside_map", "goal_in_obstacle", "unreachable")
 
 
 @dataclass
@@ -94,6 +99,17 @@ class PlannerClient:
 
         threading.Thread(target=work, name="plan-query", daemon=True).start()
         return job
+
+
+def goal_refusal(kit: "Kit", start: tuple[float, float, float | None], goal: tuple[float, float, float | None]) -> str:
+    """The planner's reason why no walk from `start` ends at `goal` (outside the map, in an
+    obstacle, not connected), or '' if it finds none: the quick checks come before any search,
+    so a tiny budget is enough; a planner that does not answer in time leaves the goal to
+    the walk (which reports a failure if it cannot plan)."""
+    job = kit.planner.plan_async(start, goal, budget=0.05, start_tolerance=0.5)
+    if not job.done.wait(GOAL_CHECK_S) or job.reply is None:
+        return ""
+    return job.reply.reason if job.reply.code in GOAL_REFUSALS else ""
 
 
 @dataclass
@@ -443,6 +459,12 @@ class FirstIdle(RobotBehaviour):
                            f"({describe_machines(sup)}); a delivery starts in supervisor state 0 "
                            "(every machine Idle, nothing pending)")
         g = command.goal
+        if g is not None:  # an operator's goal: refused now if no walk can reach it (the defaults are sites)
+            r = self.body.reading
+            here = (r.x, r.y, r.yaw) if r is not None else self.kit.place_goal("dock")  # no reading yet
+            why = goal_refusal(self.kit, here, (g.x, g.y, g.yaw))
+            if why:
+                return False, f"the first goal cannot be reached: {why}"
         goal = (g.x, g.y, g.yaw) if g is not None else (self.kit.config.first_goal or self.kit.place_goal("first_goal"))
         ctx.memory["goal"] = goal
         if command.action == "goal":
@@ -637,6 +659,10 @@ def set_second_goal(kit: Kit, ctx: Context, command: MachineCommand):
     if command.action not in ("deliver", "goal"):
         return None
     g = command.goal
+    if g is not None:  # the second walk starts at the dock
+        why = goal_refusal(kit, kit.place_goal("dock"), (g.x, g.y, g.yaw))
+        if why:
+            return False, f"the second goal cannot be reached: {why}"
     goal = (g.x, g.y, g.yaw) if g is not None else (kit.config.second_goal or kit.place_goal("second_goal"))
     ctx.memory["goal"] = goal
     return True, f"second goal set to ({goal[0]:.2f}, {goal[1]:.2f})"
