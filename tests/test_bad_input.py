@@ -26,6 +26,7 @@ import uuid
 import httpx
 import msgpack
 import pytest
+import zenoh
 
 from des.model import load_cell
 from services.common import keys
@@ -231,10 +232,10 @@ def test_machine_ignores_bad_clock_samples_and_says_so_throttled(world, caplog):
     wait(lambda: rt.now() == 12.5, 5, what="the good clock sample")
     bad = [msgpack.packb({"t": float("nan"), "rate": 1.0}), msgpack.packb({"t": float("inf")}),
            msgpack.packb({"t": "soon"}), msgpack.packb({"t": True}), b"\xc1", b"\x80" * 70_000]
-    n0 = rt.bad_inputs
+    rt.bad_inputs = n0 = 0  # the throttle counts from here (other tests send bad input too)
     with caplog.at_level(logging.WARNING, logger="overseer.machine"):
         for i in range(150):
-            s.put(keys.sim_clock(b), bad[i % len(bad)])
+            s.put(keys.sim_clock(b), bad[i % len(bad)], congestion_control=zenoh.CongestionControl.BLOCK)
         wait(lambda: rt.bad_inputs >= n0 + 150, 10, what="every bad sample counted")
     assert rt.now() == 12.5  # a NaN time would have stopped every timer of the behaviours
     lines = [r.getMessage() for r in caplog.records if "sim/clock" in r.getMessage()]
@@ -270,6 +271,25 @@ def test_robot_and_belt_sensors_ignore_states_that_are_not_finite(world):
         assert belt.state == st
     finally:
         belt.close()
+
+
+def test_machine_ignores_a_supervisor_state_with_a_local_state_it_does_not_have(world):
+    """A supervisor running another model (or a forged publication) puts this machine in a
+    state its automaton lacks: adopting it left the runtime between behaviours, failing every
+    step, and deaf to the real supervisor's lower seq numbers."""
+    s, b, rt, client = world["s"], world["b"], world["rt"], world["client"]
+    real = client.state()
+    forged = real.model_copy(update={"seq": real.seq + 1000, "machines": {**real.machines, "first_task": 99}})
+    n = rt.bad_inputs
+    s.put(keys.supervisor_state(b), forged.encode())
+    wait(lambda: rt.bad_inputs == n + 1, 5, what="the publication refused")
+    time.sleep(0.3)
+    assert rt.state == 0 and rt.state_name(rt.state) == "Idle" and rt.sup.seq == real.seq
+    assert rt.last_bad_input == ("a bad supervisor state publication: it has first_task in state 99, which its "
+                                 "automaton (4 states: Idle, Walking, Docking, Fail) does not have: does the "
+                                 "supervisor run another model?")
+    reply = _command(s, keys.machine_command(b, "first_task"), MachineCommand(action="goal").encode())
+    assert reply.accepted and reply.state_name == "Idle", reply.reason
 
 
 def _command(session, key, payload, timeout=5.0) -> MachineCommandReply:

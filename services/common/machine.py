@@ -268,6 +268,7 @@ class MachineRuntime:
         self._last_status_at = 0.0
         self._logged_bad: set[int] = set()
         self.bad_inputs = 0  # bus samples and queries refused (undecodable, against the schema)
+        self.last_bad_input = ""  # what the last one was, and why it was refused
         self._started = False
 
     # ------------------------------------------------------------------ helpers
@@ -348,12 +349,25 @@ class MachineRuntime:
         """Count a refused sample or query; log the first few and then every 100th (a peer
         that keeps sending garbage must not flood the log)."""
         self.bad_inputs += 1
+        self.last_bad_input = f"{what}: {err}"
         if self.bad_inputs <= 10 or self.bad_inputs % 100 == 0:
             log.warning("%s: ignored %s (%d so far): %s", self.machine, what, self.bad_inputs, err)
+
+    def _foreign(self, st: SupervisorState) -> str:
+        """Why `st` cannot be this machine's supervisor state ('' if it can): it puts the
+        machine in a local state its automaton does not have."""
+        local = st.machines.get(self.machine)
+        if local is None or 0 <= local < self.automaton.n_states:
+            return ""
+        return (f"it has {self.machine} in state {local}, which its automaton ({self.automaton.n_states} states: "
+                f"{', '.join(self._names)}) does not have: does the supervisor run another model?")
 
     def _on_sup_state(self, sample) -> None:
         try:
             st = SupervisorState.decode(sample.payload)
+            why = self._foreign(st)
+            if why:
+                raise WireError(why)
         except WireError as exc:
             self._bad_input("a bad supervisor state publication", exc)
             return
@@ -629,6 +643,10 @@ class MachineRuntime:
         return st
 
     def _accept_state(self, st: SupervisorState, adopt: bool, force: bool) -> None:
+        why = self._foreign(st)
+        if why:
+            self._bad_input("the supervisor's state", WireError(why))
+            return
         if not force and ((self.sup is not None and st.seq < self.sup.seq) or st.seq < self.sup_seq):
             return  # older than what we know (a decision of ours may be newer than any publication)
         self.sup = st
@@ -661,6 +679,12 @@ class MachineRuntime:
         if self.machine not in st.machines:
             self.waiting = (f"the supervisor of cell {self.cell} has no machine {self.machine} "
                             f"(machines: {', '.join(st.machines)})")
+            log.error("%s: %s", self.machine, self.waiting)
+            self._next_retry = time.monotonic() + 5.0
+            return
+        why = self._foreign(st)
+        if why:
+            self.waiting = f"cannot take the supervisor's state: {why}"
             log.error("%s: %s", self.machine, self.waiting)
             self._next_retry = time.monotonic() + 5.0
             return
