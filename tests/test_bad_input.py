@@ -238,7 +238,7 @@ def test_machine_ignores_bad_clock_samples_and_says_so_throttled(world, caplog):
             s.put(keys.sim_clock(b), bad[i % len(bad)], congestion_control=zenoh.CongestionControl.BLOCK)
         wait(lambda: rt.bad_inputs >= n0 + 150, 10, what="every bad sample counted")
     assert rt.now() == 12.5  # a NaN time would have stopped every timer of the behaviours
-    lines = [r.getMessage() for r in caplog.records if "sim/clock" in r.getMessage()]
+    lines = [r.getMessage() for r in caplog.records if r.name == "overseer.machine" and "sim/clock" in r.getMessage()]
     assert 1 <= len(lines) <= 12, len(lines)  # logged, but not 150 times
     assert any("simulation time must be finite, got nan" in m for m in lines), lines
     assert any("payload too large: 70000 bytes" in m for m in lines), lines
@@ -377,6 +377,31 @@ def test_dashboard_view_stays_json_when_the_bus_sends_nan(world):
                 assert _strict_json(line[6:])["machines"]["conveyor"]["status"]["since"] is None
                 break
     assert world["client"].state().seq == seq
+
+
+def test_dashboard_view_ignores_bad_samples_and_says_so_throttled(world, caplog):
+    s, b, view = world["s"], world["b"], world["dash"].view
+    before = (view.status.get("second_task"), view.clock, view.body, view.sup.seq, len(view.entries))
+    bad = [(keys.machine_status(b, "second_task"), b"\xc1"),
+           (keys.sim_clock(b), msgpack.packb({"t": float("nan"), "rate": 1.0})),
+           (keys.body_state(b, "robot"), msgpack.packb({"x": 1.0})),
+           (keys.supervisor_state(b), msgpack.packb([1, 2])),
+           (keys.supervisor_log(b), b"\x80" * 70_000)]
+    view.bad_inputs = 0  # the throttle counts from here
+    with caplog.at_level(logging.WARNING, logger="overseer.dashboard"):
+        for n, (key, payload) in enumerate(bad, 1):  # one of each first: each is logged
+            s.put(key, payload)
+            wait(lambda: view.bad_inputs == n, 5, what=f"the bad sample on {key} counted")
+        for i in range(145):  # then a flood
+            key, payload = bad[i % len(bad)]
+            s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        wait(lambda: view.bad_inputs >= 150, 10, what="every bad sample counted")
+    lines = [r.getMessage() for r in caplog.records if r.name == "overseer.dashboard"]
+    assert 5 <= len(lines) <= 12, lines
+    assert any("ignored a clock sample on " in m and "t: Input should be a finite number" in m for m in lines), lines
+    assert any("ignored a log entry on " in m and "payload too large: 70000 bytes" in m for m in lines), lines
+    assert (view.status.get("second_task"), view.clock, view.body, view.sup.seq, len(view.entries)) == before
+    assert world["dash"].http.get("/api/view").status_code == 200
 
 
 @pytest.mark.parametrize("content, status, reason", [

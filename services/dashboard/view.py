@@ -99,6 +99,7 @@ class CellView:
         self.entries: deque[dict] = deque(maxlen=LOG_KEEP)
         self._next_id = 1
         self._journal_seen = 0  # highest supervisor_seq in the log
+        self.bad_inputs = 0  # samples refused (undecodable, against the schema), logged throttled
         self._last_waiting: dict[str, str] = {}
         self.listeners: list[Callable[[], None]] = []
         self.viewers = 0  # open event streams (pages); snapshots are taken only while > 0
@@ -204,11 +205,17 @@ class CellView:
                 pass
 
     # ------------------------------------------------------------------ bus callbacks
+    def _bad(self, what: str, sample, err: Exception) -> None:
+        """A sample the view ignores: counted, logged for the first few and then every 100th."""
+        self.bad_inputs += 1
+        if self.bad_inputs <= 10 or self.bad_inputs % 100 == 0:
+            log.warning("ignored %s on %s (%d so far): %s", what, sample.key_expr, self.bad_inputs, err)
+
     def _on_state(self, sample) -> None:
         try:
             st = SupervisorState.decode(sample.payload)
         except WireError as exc:
-            log.warning("undecodable supervisor state: %s", exc)
+            self._bad("a supervisor state", sample, exc)
             return
         self._take_state(st)
 
@@ -243,7 +250,7 @@ class CellView:
         try:
             e = LogEntry.decode(sample.payload)
         except WireError as exc:
-            log.warning("undecodable log entry: %s", exc)
+            self._bad("a log entry", sample, exc)
             return
         if e.supervisor_seq > self._journal_seen + 1:
             self._request_backfill(e.supervisor_seq, 0.0)  # a gap: read it all, in order, this entry too
@@ -302,7 +309,8 @@ class CellView:
     def _on_status(self, sample) -> None:
         try:
             st = MachineStatus.decode(sample.payload)
-        except WireError:
+        except WireError as exc:
+            self._bad("a machine status", sample, exc)
             return
         m = keys.last_segment(str(sample.key_expr).rsplit("/status", 1)[0])
         d = st.model_dump(mode="json")
@@ -341,7 +349,8 @@ class CellView:
     def _on_clock(self, sample) -> None:
         try:
             c = SimClock.decode(sample.payload)
-        except WireError:
+        except WireError as exc:
+            self._bad("a clock sample", sample, exc)
             return
         with self._lock:
             self.clock, self.clock_heard = {"t": c.t, "rate": c.rate}, time.time()
@@ -350,7 +359,8 @@ class CellView:
     def _on_body(self, sample) -> None:
         try:
             b = BodyState.decode(sample.payload)
-        except WireError:
+        except WireError as exc:
+            self._bad("a body state", sample, exc)
             return
         with self._lock:
             self.body, self.body_heard = b.model_dump(mode="json"), time.time()
