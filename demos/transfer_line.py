@@ -218,10 +218,35 @@ def start_machine(machine: str, endpoint: str, args: argparse.Namespace, out: Pa
                            "--fail-rate", str(args.fail_rate), "--speed", str(args.speed)], out)
 
 
-def print_progress(session, supervisor, t0: float):
-    """One line per accepted event, as the supervisor publishes its log (live view only: the
-    check at the end reads the whole log back)."""
-    lock = threading.Lock()
+class Specs:
+    """The specifications' own states along a trace: what each buffer holds now, and which
+    events break one (a part put into a full buffer, taken from an empty one)."""
+
+    def __init__(self, cell):
+        self.specs = cell.specs
+        self.state = {sid: spec.initial for sid, spec in self.specs.items()}
+
+    def step(self, event: int, name: str) -> list[str]:
+        """Follow `event` in every spec that has it; the refusals, in words."""
+        refused = []
+        for sid, spec in self.specs.items():
+            if event in spec.alphabet:
+                after = spec.next_state(self.state[sid], event)
+                if after is None:
+                    refused.append(f"{sid} refuses {name} while {spec.state_names[self.state[sid]]}")
+                else:
+                    self.state[sid] = after
+        return refused
+
+    def __str__(self) -> str:
+        return " ".join(self.specs[sid].state_names[st] for sid, st in self.state.items())
+
+
+def print_progress(session, cell, t0: float):
+    """One line per accepted event, as the supervisor publishes its log: the supervisor state
+    (look it up in `overseer synth transfer_line`), each machine's state, each buffer's.
+    A live view only: the check at the end reads the whole log back."""
+    sup, specs, lock = cell.supervisor(), Specs(cell), threading.Lock()
 
     def on_entry(sample):
         try:
@@ -229,42 +254,38 @@ def print_progress(session, supervisor, t0: float):
         except Exception as exc:
             print(f"  (an undecodable log entry: {exc})", flush=True)
             return
-        where = supervisor.state_names[e.state] if 0 <= e.state < supervisor.n_states else e.state
         with lock:
-            print(f"{e.at - t0:7.2f} s  #{e.supervisor_seq:<4} {e.machine:3} {e.name:8} "
-                  f"-> S state {e.state:3} ({where})", flush=True)
+            if e.kind != "event":
+                print(f"{e.at - t0:7.2f} s  #{e.supervisor_seq:<4} {e.kind.upper()}: {e.name}", flush=True)
+                return
+            specs.step(e.event, e.name)
+            print(f"{e.at - t0:7.2f} s  #{e.supervisor_seq:<4} {e.machine} {e.name:8} S {e.state:<3} "
+                  f"machines {sup.state_names[e.state].replace(',', '')}  buffers {specs}", flush=True)
 
     return session.declare_subscriber(keys.supervisor_log(CELL), on_entry)
 
 
 # ------------------------------------------------------------------ the check
 def check_trace(cell, entries: list[LogEntry]) -> list[str]:
-    """Everything wrong with the accepted trace (empty: none): an entry that is not a halt-free
-    step of S from where the previous one left it, a supervisor state that disagrees with S,
-    and any event a buffer specification refuses (putting into a full buffer, taking from an
-    empty one).  The specs are replayed on their own: they are what the user asked for."""
-    sup = cell.supervisor()
+    """Everything wrong with the accepted trace (empty: none): a halt or reset, an event that
+    is not a step of S from where the previous one left it, a supervisor state that
+    disagrees with S, and any event a buffer specification refuses.  The specs are
+    replayed on their own as well: they are what the user asked for."""
+    sup, specs = cell.supervisor(), Specs(cell)
     state = sup.initial
-    spec_state = {sid: spec.initial for sid, spec in cell.specs.items()}
     problems = []
     for e in entries:
-        at = f"entry {e.supervisor_seq} ({e.machine} {e.name})"
+        at = f"entry {e.supervisor_seq}"
         if e.kind != "event":
-            problems.append(f"{at}: a {e.kind}, not an event")
+            problems.append(f"{at}: {e.kind}: {e.name}")
             continue
         nxt = sup.next_state(state, e.event)
         if nxt is None:
             problems.append(f"{at}: not a path of S: S state {state} has no {e.name}")
         elif nxt != e.state:
-            problems.append(f"{at}: the supervisor says state {e.state}, S says {nxt}")
+            problems.append(f"{at}: the supervisor says state {e.state} after {e.name}, S says {nxt}")
         state = e.state  # go on from where the supervisor is
-        for sid, spec in cell.specs.items():
-            if e.event in spec.alphabet:
-                after = spec.next_state(spec_state[sid], e.event)
-                if after is None:
-                    problems.append(f"{at}: {sid} refuses it while {spec.state_names[spec_state[sid]]}")
-                else:
-                    spec_state[sid] = after
+        problems += [f"{at}: {why}" for why in specs.step(e.event, e.name)]
     return problems
 
 
@@ -291,13 +312,13 @@ def run_cell(session, endpoint: str, args: argparse.Namespace, out: Path, stop: 
     supervisor = start_supervisor(endpoint, out)
     children.append(supervisor)
     supervisor.wait_alive(session, "supervisor")
+    print(f"supervisor up (pid {supervisor.proc.pid})", flush=True)
     machines = [start_machine(m, endpoint, args, out) for m in load_cell(MODEL).machines]
     children += machines
+    print(f"machines started: {', '.join(f'{m.name} (pid {m.proc.pid})' for m in machines)}", flush=True)
     for m in machines:
         m.wait_alive(session, m.name)
-    print(f"supervisor (pid {supervisor.proc.pid}) and machines "
-          f"{', '.join(f'{m.name} (pid {m.proc.pid})' for m in machines)} up; running {args.seconds:g} s",
-          flush=True)
+    print(f"all up; running {args.seconds:g} s", flush=True)
     stop.wait(args.seconds)
     for m in machines:
         m.stop()
@@ -320,7 +341,7 @@ def run_demo(args: argparse.Namespace) -> int:
     children: list[Child] = []
     with bus(args.connect) as (session, endpoint):
         print(f"bus {endpoint}; logs and journal in {out}", flush=True)
-        live = print_progress(session, cell.supervisor(), t0)
+        live = print_progress(session, cell, t0)
         try:
             entries = run_cell(session, endpoint, args, out, stop, children)
         except Exception as exc:  # a process that does not come up, a supervisor that does not answer
@@ -328,9 +349,8 @@ def run_demo(args: argparse.Namespace) -> int:
             entries = None
         finally:
             live.undeclare()
-            for child in reversed(children):  # machines (already stopped), then the supervisor
-                child.stop()
-    codes = {c.name: c.proc.returncode for c in children}
+            # machines (already stopped), then the supervisor; the bus closes on leaving `with`
+            codes = {child.name: child.stop() for child in reversed(children)}
     print("stopped: " + ", ".join(f"{name} (exit {rc})" for name, rc in codes.items()) + "; bus closed")
     if entries is None:
         return 1
