@@ -43,7 +43,7 @@ from services.planner.service import PlannerService, world_for_cell
 from services.conveyor.belt import SimBelt
 from services.robot.body import SimBody
 from services.robot.places import load_places, world_file
-from services.robot.tasks import Kit, RobotConfig, first_task_behaviours
+from services.robot.tasks import Kit, RobotConfig, first_task_behaviours, second_task_behaviours
 from services.robot.tasks import PlannerClient as TaskPlanner
 from services.supervisor.client import SupervisorClient
 from services.supervisor.process import SupervisorProcess
@@ -64,8 +64,10 @@ class Latest:
 
 
 def _get(session, key, payload=None, timeout=10.0):
-    """[(ok, payload bytes)] of every reply to one query."""
-    kw = {"timeout": timeout} if payload is None else {"timeout": timeout, "payload": payload}
+    """[(ok, payload bytes)] of every reply to one query (from every matching queryable)."""
+    kw = {"timeout": timeout, "target": zenoh.QueryTarget.ALL, "consolidation": zenoh.ConsolidationMode.NONE}
+    if payload is not None:
+        kw["payload"] = payload
     return [(True, r.ok.payload.to_bytes()) if r.ok is not None else (False, r.err.payload.to_bytes())
             for r in session.get(key, **kw)]
 
@@ -97,9 +99,12 @@ def world(module_router, tmp_path_factory):
                       config=RobotConfig())
             rt = MachineRuntime(s_svc, b, "first_task", load_automaton("paper", "first_task"),
                                 first_task_behaviours(kit))
-            rt.start()
-            stack.append(rt.stop)
-            assert rt.wait_started(), rt.waiting
+            rt2 = MachineRuntime(s_svc, b, "second_task", load_automaton("paper", "second_task"),
+                                 second_task_behaviours(kit))
+            for r in (rt, rt2):
+                r.start()
+                stack.append(r.stop)
+            assert rt.wait_started() and rt2.wait_started(), (rt.waiting, rt2.waiting)
             dash = _Dashboard(b, module_router.options())
             stack.append(dash.close)
             body_a = Latest(s, keys.body_state(a, "robot"), BodyState)
@@ -108,7 +113,7 @@ def world(module_router, tmp_path_factory):
             wait(lambda: physics.poll() is None and body_a.msg is not None and body_a.msg.mode == "lie"
                  and belt_a.msg is not None and belt_a.msg.box_present, 90, what="the physics service, robot lying")
             yield {"s": s, "a": a, "b": b, "physics": physics, "body": body_a, "belt": belt_a, "rt": rt,
-                   "sim_body": body,
+                   "rt2": rt2, "sim_body": body,
                    "planner": planner, "sites": planner.planner.map.sites, "dash": dash,
                    "client": SupervisorClient(s, b, timeout=5)}
             assert physics.poll() is None, "the physics service died"
@@ -238,7 +243,7 @@ def test_machine_ignores_bad_clock_samples_and_says_so_throttled(world, caplog):
             s.put(keys.sim_clock(b), bad[i % len(bad)], congestion_control=zenoh.CongestionControl.BLOCK)
         wait(lambda: rt.bad_inputs >= n0 + 150, 10, what="every bad sample counted")
     assert rt.now() == 12.5  # a NaN time would have stopped every timer of the behaviours
-    lines = [r.getMessage() for r in caplog.records if r.name == "overseer.machine" and "sim/clock" in r.getMessage()]
+    lines = [m for m in (r.getMessage() for r in caplog.records) if m.startswith("first_task: ignored a bad sim/clock")]
     assert 1 <= len(lines) <= 12, len(lines)  # logged, but not 150 times
     assert any("simulation time must be finite, got nan" in m for m in lines), lines
     assert any("payload too large: 70000 bytes" in m for m in lines), lines
@@ -316,18 +321,20 @@ def test_machine_commands_against_the_schema_change_nothing(world, payload, reas
 
 def test_machine_refuses_a_command_on_a_wildcard_key(world):
     """`machine/*/command` reaches every machine: a `goal` there would set every task's goal."""
-    s, b, rt = world["s"], world["b"], world["rt"]
-    rt.ctx.memory.pop("goal", None)
+    s, b, rt, rt2 = world["s"], world["b"], world["rt"], world["rt2"]
+    for r in (rt, rt2):
+        r.ctx.memory.pop("goal", None)
     wildcard = f"{keys.cell_root(b)}/machine/*/command"
     cmd = MachineCommand(action="goal", goal=Goal(x=0.64, y=-3.6)).encode()
-    reply = _command(s, wildcard, cmd)
-    own = keys.machine_command(b, "first_task")
-    assert not reply.accepted and reply.reason == f"bad command: a command goes to one machine: query exactly " \
-                                                  f"{own}, not {wildcard}"
-    assert "goal" not in rt.ctx.memory and rt.state == 0
-    reply = _command(s, own, cmd)  # the machine's own key still works
+    replies = [MachineCommandReply.decode(raw) for ok, raw in _get(s, wildcard, cmd)]
+    assert sorted(r.reason for r in replies) == [
+        f"bad command: a command goes to one machine: query exactly {keys.machine_command(b, m)}, not {wildcard}"
+        for m in ("first_task", "second_task")], replies
+    assert not any(r.accepted for r in replies)
+    assert "goal" not in rt.ctx.memory and "goal" not in rt2.ctx.memory and (rt.state, rt2.state) == (0, 0)
+    reply = _command(s, keys.machine_command(b, "first_task"), cmd)  # the machine's own key still works
     assert reply.accepted and reply.reason == "first goal set to (0.64, -3.60)", reply.reason
-    assert rt.ctx.memory["goal"] == (0.64, -3.6, None)
+    assert rt.ctx.memory["goal"] == (0.64, -3.6, None) and "goal" not in rt2.ctx.memory
 
 
 @pytest.mark.parametrize("goal, reason", [
@@ -349,6 +356,19 @@ def test_first_task_refuses_a_goal_no_walk_can_reach(world, goal, reason):
     assert rt.state == 0 and not {"go", "goal"} & set(rt.ctx.memory) and client.state().seq == seq
     reply = _command(s, own, MachineCommand(action="goal", goal=Goal(x=0.64, y=-3.6)).encode())
     assert reply.accepted, reply.reason
+
+
+def test_second_task_refuses_a_second_goal_no_walk_from_the_dock_can_reach(world):
+    s, b, rt2 = world["s"], world["b"], world["rt2"]
+    rt2.ctx.memory.pop("goal", None)
+    own = keys.machine_command(b, "second_task")
+    reply = _command(s, own, MachineCommand(action="goal", goal=Goal(x=5.0, y=-5.2)).encode())
+    assert not reply.accepted and reply.reason.startswith(
+        "the second goal cannot be reached: goal_in_obstacle: the footprint at goal (5.000, -5.200) overlaps"), \
+        reply.reason
+    assert "goal" not in rt2.ctx.memory and rt2.state == 0
+    reply = _command(s, own, MachineCommand(action="goal", goal=Goal(x=-2.0, y=3.5)).encode())
+    assert reply.accepted and rt2.ctx.memory["goal"] == (-2.0, 3.5, None), reply.reason
 
 
 # --- dashboard HTTP API -----------------------------------------------------------------------
@@ -381,8 +401,8 @@ def test_dashboard_view_stays_json_when_the_bus_sends_nan(world):
 
 def test_dashboard_view_ignores_bad_samples_and_says_so_throttled(world, caplog):
     s, b, view = world["s"], world["b"], world["dash"].view
-    before = (view.status.get("second_task"), view.clock, view.body, view.sup.seq, len(view.entries))
-    bad = [(keys.machine_status(b, "second_task"), b"\xc1"),
+    before = (view.status.get("nobody"), view.clock, view.body, view.sup.seq, len(view.entries))
+    bad = [(keys.machine_status(b, "nobody"), b"\xc1"),
            (keys.sim_clock(b), msgpack.packb({"t": float("nan"), "rate": 1.0})),
            (keys.body_state(b, "robot"), msgpack.packb({"x": 1.0})),
            (keys.supervisor_state(b), msgpack.packb([1, 2])),
@@ -400,7 +420,7 @@ def test_dashboard_view_ignores_bad_samples_and_says_so_throttled(world, caplog)
     assert 5 <= len(lines) <= 12, lines
     assert any("ignored a clock sample on " in m and "t: Input should be a finite number" in m for m in lines), lines
     assert any("ignored a log entry on " in m and "payload too large: 70000 bytes" in m for m in lines), lines
-    assert (view.status.get("second_task"), view.clock, view.body, view.sup.seq, len(view.entries)) == before
+    assert (view.status.get("nobody"), view.clock, view.body, view.sup.seq, len(view.entries)) == before
     assert world["dash"].http.get("/api/view").status_code == 200
 
 
