@@ -156,6 +156,70 @@ def run_machine(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ the check: the trace against the model
+class Specs:
+    """The specifications' own states along a trace: what each buffer holds now, and which
+    events break one (a part put into a full buffer, taken from an empty one)."""
+
+    def __init__(self, cell):
+        self.specs = cell.specs
+        self.state = {sid: spec.initial for sid, spec in self.specs.items()}
+
+    def step(self, event: int, name: str) -> list[str]:
+        """Follow `event` in every spec that has it; the refusals, in words."""
+        refused = []
+        for sid, spec in self.specs.items():
+            if event in spec.alphabet:
+                after = spec.next_state(self.state[sid], event)
+                if after is None:
+                    refused.append(f"{sid} refuses {name} while {spec.state_names[self.state[sid]]}")
+                else:
+                    self.state[sid] = after
+        return refused
+
+    def __str__(self) -> str:
+        return " ".join(self.specs[sid].state_names[st] for sid, st in self.state.items())
+
+
+def check_trace(cell, entries: list[LogEntry]) -> list[str]:
+    """Everything wrong with the accepted trace (empty: none): a halt or reset, an event that
+    is not a step of S from where the previous one left it, a supervisor state that
+    disagrees with S, and any event a buffer specification refuses.  The specs are
+    replayed on their own as well: they are what the user asked for."""
+    sup, specs = cell.supervisor(), Specs(cell)
+    state = sup.initial
+    problems = []
+    for e in entries:
+        at = f"entry {e.supervisor_seq}"
+        if e.kind != "event":
+            problems.append(f"{at}: {e.kind}: {e.name}")
+            continue
+        nxt = sup.next_state(state, e.event)
+        if nxt is None:
+            problems.append(f"{at}: not a path of S: S state {state} has no {e.name}")
+        elif nxt != e.state:
+            problems.append(f"{at}: the supervisor says state {e.state} after {e.name}, S says {nxt}")
+        state = e.state  # go on from where the supervisor is
+        problems += [f"{at}: {why}" for why in specs.step(e.event, e.name)]
+    return problems
+
+
+def print_summary(cell, entries: list[LogEntry], problems: list[str], seconds: float) -> None:
+    """Events per machine, and the verdict of the trace check."""
+    print(f"\nsummary: {len(entries)} journal entries in {seconds:.1f} s")
+    counts = collections.Counter((e.machine, e.name) for e in entries)
+    for machine, automaton in cell.machines.items():
+        names = [automaton.event_names[c] for c in automaton.alphabet]
+        print(f"  {machine}: " + ", ".join(f"{n} {counts[machine, n]}" for n in names))
+    if problems:
+        print(f"trace check: {len(problems)} problem(s):")
+        for p in problems[:20]:
+            print(f"  {p}")
+    else:
+        print(f"trace check: every entry is a step of S ({cell.supervisor().n_states} states) and no buffer "
+              f"({', '.join(cell.specs)}) ever overflowed or underflowed")
+
+
 # ------------------------------------------------------------------ the demo: start, watch, stop
 @contextlib.contextmanager
 def bus(connect: str | None):
@@ -218,35 +282,15 @@ def start_machine(machine: str, endpoint: str, args: argparse.Namespace, out: Pa
                            "--fail-rate", str(args.fail_rate), "--speed", str(args.speed)], out)
 
 
-class Specs:
-    """The specifications' own states along a trace: what each buffer holds now, and which
-    events break one (a part put into a full buffer, taken from an empty one)."""
-
-    def __init__(self, cell):
-        self.specs = cell.specs
-        self.state = {sid: spec.initial for sid, spec in self.specs.items()}
-
-    def step(self, event: int, name: str) -> list[str]:
-        """Follow `event` in every spec that has it; the refusals, in words."""
-        refused = []
-        for sid, spec in self.specs.items():
-            if event in spec.alphabet:
-                after = spec.next_state(self.state[sid], event)
-                if after is None:
-                    refused.append(f"{sid} refuses {name} while {spec.state_names[self.state[sid]]}")
-                else:
-                    self.state[sid] = after
-        return refused
-
-    def __str__(self) -> str:
-        return " ".join(self.specs[sid].state_names[st] for sid, st in self.state.items())
-
-
-def print_progress(session, cell, t0: float):
+def print_progress(session, cell, t0: float, earlier: list[LogEntry]):
     """One line per accepted event, as the supervisor publishes its log: the supervisor state
     (look it up in `overseer synth transfer_line`), each machine's state, each buffer's.
+    `earlier` entries (a journal resumed from a previous run) set the buffers it starts from.
     A live view only: the check at the end reads the whole log back."""
     sup, specs, lock = cell.supervisor(), Specs(cell), threading.Lock()
+    for e in earlier:
+        if e.kind == "event":
+            specs.step(e.event, e.name)
 
     def on_entry(sample):
         try:
@@ -265,54 +309,9 @@ def print_progress(session, cell, t0: float):
     return session.declare_subscriber(keys.supervisor_log(CELL), on_entry)
 
 
-# ------------------------------------------------------------------ the check
-def check_trace(cell, entries: list[LogEntry]) -> list[str]:
-    """Everything wrong with the accepted trace (empty: none): a halt or reset, an event that
-    is not a step of S from where the previous one left it, a supervisor state that
-    disagrees with S, and any event a buffer specification refuses.  The specs are
-    replayed on their own as well: they are what the user asked for."""
-    sup, specs = cell.supervisor(), Specs(cell)
-    state = sup.initial
-    problems = []
-    for e in entries:
-        at = f"entry {e.supervisor_seq}"
-        if e.kind != "event":
-            problems.append(f"{at}: {e.kind}: {e.name}")
-            continue
-        nxt = sup.next_state(state, e.event)
-        if nxt is None:
-            problems.append(f"{at}: not a path of S: S state {state} has no {e.name}")
-        elif nxt != e.state:
-            problems.append(f"{at}: the supervisor says state {e.state} after {e.name}, S says {nxt}")
-        state = e.state  # go on from where the supervisor is
-        problems += [f"{at}: {why}" for why in specs.step(e.event, e.name)]
-    return problems
-
-
-def print_summary(cell, entries: list[LogEntry], problems: list[str], seconds: float) -> None:
-    """Events per machine, and the verdict of the trace check."""
-    print(f"\nsummary: {len(entries)} journal entries in {seconds:.1f} s")
-    counts = collections.Counter((e.machine, e.name) for e in entries)
-    for machine, automaton in cell.machines.items():
-        names = [automaton.event_names[c] for c in automaton.alphabet]
-        print(f"  {machine}: " + ", ".join(f"{n} {counts[machine, n]}" for n in names))
-    if problems:
-        print(f"trace check: {len(problems)} problem(s):")
-        for p in problems[:20]:
-            print(f"  {p}")
-    else:
-        print(f"trace check: every entry is a step of S ({cell.supervisor().n_states} states) and no buffer "
-              f"({', '.join(cell.specs)}) ever overflowed or underflowed")
-
-
-def run_cell(session, endpoint: str, args: argparse.Namespace, out: Path, stop: threading.Event,
-             children: list[Child]) -> list[LogEntry]:
-    """Start the supervisor, then the machines; let them run; stop the machines; return the
-    whole log (read after the machines stopped, so nothing is missing from it)."""
-    supervisor = start_supervisor(endpoint, out)
-    children.append(supervisor)
-    supervisor.wait_alive(session, "supervisor")
-    print(f"supervisor up (pid {supervisor.proc.pid})", flush=True)
+def run_machines(session, endpoint: str, args: argparse.Namespace, out: Path, stop: threading.Event,
+                 children: list[Child]) -> None:
+    """Start one process per machine, wait until all are up, let them run, stop them."""
     machines = [start_machine(m, endpoint, args, out) for m in load_cell(MODEL).machines]
     children += machines
     print(f"machines started: {', '.join(f'{m.name} (pid {m.proc.pid})' for m in machines)}", flush=True)
@@ -322,15 +321,31 @@ def run_cell(session, endpoint: str, args: argparse.Namespace, out: Path, stop: 
     stop.wait(args.seconds)
     for m in machines:
         m.stop()
+
+
+def run_cell(session, endpoint: str, args: argparse.Namespace, out: Path, stop: threading.Event,
+             children: list[Child], t0: float) -> list[LogEntry]:
+    """Start the supervisor, watch its log, run the machines; return the whole log (read
+    after the machines stopped, so nothing is missing from it)."""
+    supervisor = start_supervisor(endpoint, out)
+    children.append(supervisor)
+    supervisor.wait_alive(session, "supervisor")
     client = SupervisorClient(session, CELL)
     try:
+        earlier = client.log(0, limit=10**9)  # not empty when --out holds an earlier run's journal
+        print(f"supervisor up (pid {supervisor.proc.pid}), journal at entry {len(earlier)}", flush=True)
+        live = print_progress(session, load_cell(MODEL), t0, earlier)
+        try:
+            run_machines(session, endpoint, args, out, stop, children)
+        finally:
+            live.undeclare()
         return client.log(0, limit=10**9)
     finally:
         client.close()
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    """The whole demo: bus, cell, live view, orderly stop (machines, supervisor, bus), check."""
+    """The whole demo: bus, cell, orderly stop (machines, supervisor, bus), check."""
     cell = load_cell(MODEL)
     out = Path(args.out or tempfile.mkdtemp(prefix="overseer-transfer-line-"))
     out.mkdir(parents=True, exist_ok=True)
@@ -341,14 +356,12 @@ def run_demo(args: argparse.Namespace) -> int:
     children: list[Child] = []
     with bus(args.connect) as (session, endpoint):
         print(f"bus {endpoint}; logs and journal in {out}", flush=True)
-        live = print_progress(session, cell, t0)
         try:
-            entries = run_cell(session, endpoint, args, out, stop, children)
+            entries = run_cell(session, endpoint, args, out, stop, children, t0)
         except Exception as exc:  # a process that does not come up, a supervisor that does not answer
             print(f"transfer_line: {exc}", file=sys.stderr)
             entries = None
         finally:
-            live.undeclare()
             # machines (already stopped), then the supervisor; the bus closes on leaving `with`
             codes = {child.name: child.stop() for child in reversed(children)}
     print("stopped: " + ", ".join(f"{name} (exit {rc})" for name, rc in codes.items()) + "; bus closed")
