@@ -186,12 +186,28 @@ def test_physics_world_changing_queries_refuse_wildcard_keys(world):
     assert _get(s, keys.sim_query(a, "spawn_box"))[0][0]
 
 
+def test_physics_ignores_body_commands_of_the_wrong_type(world):
+    """A `"0.3"` speed or a `true` tray used to be converted and obeyed; now ignored (logged)."""
+    s, a, body = world["s"], world["a"], world["body"]
+    for cmd in ({"mode": "stand", "vx": "0.3"}, {"mode": "stand", "tray": True}, {"mode": "stand", "height": "0.3"}):
+        s.put(keys.body_cmd(a, "robot"), msgpack.packb(cmd))
+    time.sleep(1.5)
+    assert body.msg.mode == "lie" and world["physics"].poll() is None
+
+
 @pytest.mark.parametrize("name, payload, reason", [
     ("fault", None, "invalid FaultRequest: kind: Field required"),  # was pydantic's multi-line dump
     ("fault", b"", "invalid FaultRequest: kind: Field required"),
     ("spawn_box", msgpack.packb({"v": True}), "unsupported protocol version True"),  # True == 1 in Python
     ("reset_robot", msgpack.packb({"v": 1.0}), "unsupported protocol version 1.0"),
-], ids=["fault-no-payload", "fault-empty", "spawn-v-true", "reset-v-float"])
+    # wrong types are refused, not converted: `true` was a force of 1 N, "2" a 2 s push
+    ("fault", msgpack.packb({"kind": "push_robot", "force": True}),
+     "invalid FaultRequest: force: Input should be a valid number"),
+    ("fault", msgpack.packb({"kind": "push_robot", "duration": "2"}),
+     "invalid FaultRequest: duration: Input should be a valid number"),
+    ("snapshot", msgpack.packb({"width": 320.0}), "invalid SnapshotRequest: width: Input should be a valid integer"),
+], ids=["fault-no-payload", "fault-empty", "spawn-v-true", "reset-v-float", "force-true", "duration-str",
+        "width-float"])
 def test_physics_query_reasons_are_the_wire_formats(world, name, payload, reason):
     s, a, body = world["s"], world["a"], world["body"]
     [(ok, raw)] = _get(s, keys.sim_query(a, name), payload)
@@ -215,6 +231,17 @@ def test_planner_takes_any_finite_yaw(world):
     sx, sy, _, syaw = world["sites"]["robot_start"]
     reply = client.plan(Pose2(x=sx, y=sy, yaw=syaw + 2 * math.pi), "first_goal", budget_s=3.0)
     assert reply.ok and -math.pi <= reply.waypoints[0].yaw <= math.pi, reply.reason
+
+
+@pytest.mark.parametrize("goal, reason", [
+    ({"x": True, "y": -3.6}, "goal.Pose2.x: Input should be a valid number"),  # was x = 1.0
+    ({"x": "0.64", "y": -3.6}, "goal.Pose2.x: Input should be a valid number"),
+], ids=["x-true", "x-str"])
+def test_planner_refuses_coordinates_of_the_wrong_type(world, goal, reason):
+    client, served = PlannerClient(world["s"], world["b"]), world["planner"].served
+    reply = client.plan_raw(msgpack.packb({"start": "robot_start", "goal": goal, "budget_s": 1.0}), timeout=10)
+    assert not reply.ok and reply.code == "bad_request" and reason in reply.reason, reply.reason
+    assert world["planner"].served == served
 
 
 def test_planner_unknown_site_reply_fits_on_the_wire(world):
@@ -310,7 +337,11 @@ def _command(session, key, payload, timeout=5.0) -> MachineCommandReply:
     (msgpack.packb({"action": "goal", "goal": {"x": 1.0, "y": 0.0, "z": 2.0}}),
      "bad command: invalid MachineCommand: goal.z: Extra inputs are not permitted"),
     (msgpack.packb({"action": "deliver", "v": True}), "bad command: unsupported protocol version True"),
-], ids=["over-64KiB", "nan-goal", "unknown-goal-key", "v-true"])
+    (msgpack.packb({"action": "goal", "goal": {"x": "0.64", "y": -3.6}}),
+     "bad command: invalid MachineCommand: goal.x: Input should be a valid number"),
+    (msgpack.packb({"action": "goal", "goal": {"x": 0.64, "y": -3.6, "yaw": True}}),
+     "bad command: invalid MachineCommand: goal.yaw: Input should be a valid number"),
+], ids=["over-64KiB", "nan-goal", "unknown-goal-key", "v-true", "x-str", "yaw-true"])
 def test_machine_commands_against_the_schema_change_nothing(world, payload, reason):
     s, b, rt = world["s"], world["b"], world["rt"]
     state, seq, memory = rt.state, world["client"].state().seq, dict(rt.ctx.memory)
@@ -428,10 +459,11 @@ def test_dashboard_view_ignores_bad_samples_and_says_so_throttled(world, caplog)
     (b"[" * 5000 + b"]" * 5000, 400, "the body is not JSON the API takes: nested too deeply"),  # was a 500
     (lambda: (b" " * 1024 for _ in range(1024)), 413, "body too large: more than 16384 bytes"),  # chunked
     (json.dumps({"machine": "m" * 65}).encode(), 422, "machine: String should have at most 64 characters"),
-], ids=["nested-5000-deep", "chunked-1MiB", "ack-machine-65-chars"])
+    (b'{"first_goal": {"x": 0.64, "y": -3.6, "yaw": "1"}}', 422, "first_goal.yaw: Input should be a valid number"),
+], ids=["nested-5000-deep", "chunked-1MiB", "ack-machine-65-chars", "yaw-str"])
 def test_dashboard_refuses_bodies_it_cannot_take(world, content, status, reason):
     http, seq = world["dash"].http, world["client"].state().seq
-    path = "/api/ack" if status == 422 else "/api/deliver"
+    path = "/api/ack" if isinstance(content, bytes) and content.startswith(b'{"machine"') else "/api/deliver"
     r = http.post(path, content=content() if callable(content) else content,
                   headers={"content-type": "application/json"})
     assert r.status_code == status and reason in r.json()["error"], r.text

@@ -29,7 +29,7 @@ LINK_STATES = {
 class Goal(BaseModel):
     """A goal on the floor plan (world frame, metres); yaw None = the planner picks one."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # a `true` or "1" is no coordinate
 
     x: float = Field(allow_inf_nan=False)
     y: float = Field(allow_inf_nan=False)
@@ -46,6 +46,7 @@ class MachineCommand(Message):
     """
 
     KEY: ClassVar[str] = "overseer/{cell}/machine/{machine}/command"
+    model_config = ConfigDict(strict=True)  # wrong types are refused, never converted
 
     action: Literal["deliver", "goal", "ack"]
     goal: Goal | None = Field(default=None, description="deliver/goal: where to go (None = the machine's default)")

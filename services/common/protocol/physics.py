@@ -21,6 +21,9 @@ Floor = Literal["first", "stairs", "second"]
 #: the state publications: every float finite (a NaN pose or time would stall the machines'
 #: timers and trackers; a subscriber refuses it at decoding, with the field's name)
 FINITE = ConfigDict(allow_inf_nan=False)
+#: commands and requests: a value of the wrong type is refused, never converted (a `true` is
+#: no force in newtons, a "0.3" no speed): the peer that sent it has a bug to hear about
+STRICT = ConfigDict(strict=True)
 
 
 class SimClock(Message):
@@ -36,6 +39,7 @@ class BodyCommand(Message):
     """Velocity command in the robot's heading frame, as a real quadruped's high-level API takes."""
 
     KEY: ClassVar[str] = "overseer/{cell}/body/{robot}/cmd"
+    model_config = STRICT
     vx: float = Field(0.0, allow_inf_nan=False, ge=-1.0, le=1.0, description="forward speed, m/s")
     vy: float = Field(0.0, allow_inf_nan=False, ge=-0.5, le=0.5, description="sideways speed (left +), m/s")
     wz: float = Field(0.0, allow_inf_nan=False, ge=-1.5, le=1.5, description="yaw rate, rad/s")
@@ -74,6 +78,7 @@ class BodyState(Message):
 
 class ConveyorCommand(Message):
     KEY: ClassVar[str] = "overseer/{cell}/conveyor/{conveyor}/cmd"
+    model_config = STRICT
     speed: float = Field(allow_inf_nan=False, ge=-0.5, le=0.5, description="belt surface speed, m/s (+ toward the discharge end)")
 
 
@@ -102,12 +107,14 @@ class SpawnBoxRequest(Message):
     """A new box at the `box_spawn` site on the belt (the old one is removed)."""
 
     KEY: ClassVar[str] = "overseer/{cell}/sim/spawn_box"
+    model_config = STRICT
 
 
 class ResetRobotRequest(Message):
     """Stand the robot up again: where it is, or at a named site of the world."""
 
     KEY: ClassVar[str] = "overseer/{cell}/sim/reset_robot"
+    model_config = STRICT
     site: Optional[str] = Field(None, max_length=64)
 
 
@@ -115,6 +122,7 @@ class FaultRequest(Message):
     """Inject a physical fault: a push on the robot's trunk or a knock on the box."""
 
     KEY: ClassVar[str] = "overseer/{cell}/sim/fault"
+    model_config = STRICT
     kind: Literal["push_robot", "knock_box"]
     force: Optional[float] = Field(None, allow_inf_nan=False, gt=0.0, le=2000.0, description="N; default per kind")
     direction: Optional[float] = Field(None, allow_inf_nan=False, description="world heading of the force, rad; default per kind")
@@ -125,6 +133,7 @@ class SnapshotRequest(Message):
     """A PNG from one of the world's cameras; the reply payload is the PNG itself."""
 
     KEY: ClassVar[str] = "overseer/{cell}/sim/snapshot"
+    model_config = STRICT
     camera: str = Field("overview", max_length=64)
     width: int = Field(960, ge=16, le=1600)
     height: int = Field(600, ge=16, le=1000)

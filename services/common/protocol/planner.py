@@ -36,7 +36,7 @@ PlanCode = Literal["", "bad_request", "unknown_site", "bad_budget", "start_outsi
 class Pose2(BaseModel):
     """A robot pose on the floor plan; yaw None = any."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # a `true` or "1" is no coordinate
 
     x: float = Field(allow_inf_nan=False, description="m, world frame")
     y: float = Field(allow_inf_nan=False, description="m, world frame")
@@ -47,6 +47,7 @@ class PlanRequest(Message):
     """Plan a path for the robot's footprint from `start` to `goal` within `budget_s`."""
 
     KEY: ClassVar[str] = "overseer/{cell}/planner/plan"
+    model_config = ConfigDict(strict=True)  # wrong types are refused, never converted
 
     start: Pose2 | str = Field(description="a pose, or the name of a site of the world")
     goal: Pose2 | str = Field(description="a pose, or the name of a site of the world")
