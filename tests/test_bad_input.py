@@ -324,6 +324,26 @@ def test_machine_ignores_a_supervisor_state_with_a_local_state_it_does_not_have(
     assert reply.accepted and reply.state_name == "Idle", reply.reason
 
 
+def test_ros2_body_ignores_odometry_that_is_not_finite(world):
+    """The ROS 2 adapter's Odometry (CDR) may carry NaN as well: refused like a BodyState."""
+    from services.robot.body_ros2 import Ros2Body, Ros2Options, encode_odometry
+
+    opts = Ros2Options(namespace="/bad_input_" + world["b"])
+    body = Ros2Body(world["s"], opts)
+    body.start()
+    try:
+        key = opts.odom_key(any_hash=False)
+        world["s"].put(key, encode_odometry(1.0, 2.0, 3.0, 0.5, 0.0, 0.0))
+        wait(lambda: body.reading is not None, 5, what="the good Odometry")
+        for bad in (encode_odometry(2.0, math.nan, 3.0, 0.5, 0.0, 0.0),
+                    encode_odometry(2.0, 2.0, 3.0, 0.5, math.inf, 0.0), b"\x00\x01garbage"):
+            world["s"].put(key, bad)
+        wait(lambda: body._bad == 3, 5, what="three bad Odometry samples refused")
+        assert (body.reading.t, body.reading.x, body.reading.y) == (1.0, 2.0, 3.0)
+    finally:
+        body.close()
+
+
 def _command(session, key, payload, timeout=5.0) -> MachineCommandReply:
     [(ok, raw)] = _get(session, key, payload, timeout)
     assert ok, raw

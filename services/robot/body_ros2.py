@@ -21,6 +21,7 @@ still heard; publications use the exact key.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import struct
 import threading
@@ -216,8 +217,15 @@ class Ros2Body(Body):
                 log.warning("ignoring an undecodable Odometry on %s: %s", sample.key_expr, exc)
             return
         p, q = m.pose.pose.position, m.pose.pose.orientation
-        roll, pitch, yaw = yaw_of_quaternion(q.w, q.x, q.y, q.z)
         tw = m.twist.twist
+        numbers = (p.x, p.y, p.z, q.w, q.x, q.y, q.z, tw.linear.x, tw.linear.y, tw.angular.z)
+        if not all(math.isfinite(v) for v in numbers):  # a NaN pose would reach the tracker and the planner
+            self._bad += 1
+            if self._bad <= 5:
+                log.warning("ignoring an Odometry with a non-finite pose or twist on %s: %s", sample.key_expr,
+                            numbers)
+            return
+        roll, pitch, yaw = yaw_of_quaternion(q.w, q.x, q.y, q.z)
         t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
         fallen = abs(roll) > FALL_ANGLE or abs(pitch) > FALL_ANGLE
         self._got(BodyReading(t=t, x=p.x, y=p.y, z=p.z, yaw=yaw, roll=roll, pitch=pitch, vx=tw.linear.x,
