@@ -1,9 +1,10 @@
 """Bad input to the services other than the supervisor: a precise reason, and nothing changes.
 
 Real Zenoh router on loopback; a real `overseer physics` process in one cell; in another
-the real supervisor process, the planner service, the first task's machine service (the
-generic runtime with the robot's behaviours) and the dashboard's web application under
-uvicorn, each in this process so the test can look at its state.  Each test sends what a
+the real supervisor process, the planner service, both robot tasks' machine services (the
+generic runtime with the robot's behaviours, SimBody and the planner client), the sensor
+adapters and the dashboard's web application under uvicorn, each in this process so the
+test can look at its state.  Each test sends what a
 broken or hostile peer would, checks the reason it gets back (or that the sample was
 ignored), then that state did not move and a valid request still works.  The wire
 format's own errors (undecodable bytes, wrong shape, extra fields, versions, size) are in
@@ -35,12 +36,12 @@ from services.common.protocol.machine import Goal, MachineCommand, MachineComman
 from services.common.protocol.physics import BodyCommand, BodyState, ConveyorState, FaultRequest, SimReply
 from services.common.protocol.planner import Pose2
 from services.common.session import free_port, wait_for_port
+from services.conveyor.belt import SimBelt
 from services.planner.client import PlannerClient
 from services.planner.heightmap import load_or_build
 from services.planner.ompl_planner import Planner
 from services.planner.quiet import silence_leak_report
 from services.planner.service import PlannerService, world_for_cell
-from services.conveyor.belt import SimBelt
 from services.robot.body import SimBody
 from services.robot.places import load_places, world_file
 from services.robot.tasks import Kit, RobotConfig, first_task_behaviours, second_task_behaviours
@@ -75,7 +76,8 @@ def _get(session, key, payload=None, timeout=10.0):
 @pytest.fixture(scope="module")
 def world(module_router, tmp_path_factory):
     """Cell `a`: the physics process (robot lying, so a stray reset would show).  Cell `b`:
-    supervisor process, planner service, first task, dashboard (no physics: the clock is the test's)."""
+    supervisor process, planner service, both robot tasks, dashboard (no physics: the clock
+    and the body's state are the test's)."""
     logdir = tmp_path_factory.mktemp("bad_input")
     a, b = "ba" + uuid.uuid4().hex[:6], "bb" + uuid.uuid4().hex[:6]
     physics_log = open(logdir / "physics.log", "w")
@@ -233,12 +235,22 @@ def test_planner_takes_any_finite_yaw(world):
     assert reply.ok and -math.pi <= reply.waypoints[0].yaw <= math.pi, reply.reason
 
 
+def _served(service) -> int:
+    """The planner's count of answered requests once no request is in flight (the worker
+    counts a request just after its reply went out)."""
+    last = -1
+    while service.served != last or service._queue.qsize():
+        last = service.served
+        time.sleep(0.05)
+    return last
+
+
 @pytest.mark.parametrize("goal, reason", [
     ({"x": True, "y": -3.6}, "goal.Pose2.x: Input should be a valid number"),  # was x = 1.0
     ({"x": "0.64", "y": -3.6}, "goal.Pose2.x: Input should be a valid number"),
 ], ids=["x-true", "x-str"])
 def test_planner_refuses_coordinates_of_the_wrong_type(world, goal, reason):
-    client, served = PlannerClient(world["s"], world["b"]), world["planner"].served
+    client, served = PlannerClient(world["s"], world["b"]), _served(world["planner"])
     reply = client.plan_raw(msgpack.packb({"start": "robot_start", "goal": goal, "budget_s": 1.0}), timeout=10)
     assert not reply.ok and reply.code == "bad_request" and reason in reply.reason, reply.reason
     assert world["planner"].served == served
@@ -247,7 +259,7 @@ def test_planner_refuses_coordinates_of_the_wrong_type(world, goal, reason):
 def test_planner_unknown_site_reply_fits_on_the_wire(world):
     """A 64 KiB site name fits in a request, but its whole echo in `unknown_site` did not fit
     in the reply: the client got `payload too large` instead of an answer."""
-    client, served = PlannerClient(world["s"], world["b"]), world["planner"].served
+    client, served = PlannerClient(world["s"], world["b"]), _served(world["planner"])
     name = "x" * 65_400
     reply = client.plan_raw(msgpack.packb({"start": name, "goal": "first_goal", "budget_s": 1.0}), timeout=10)
     assert not reply.ok and reply.code == "unknown_site"
@@ -257,7 +269,7 @@ def test_planner_unknown_site_reply_fits_on_the_wire(world):
     assert client.plan("robot_start", "first_goal", budget_s=3.0).ok
 
 
-# --- machine runtime (first task) -------------------------------------------------------------
+# --- machine runtime, robot tasks, sensor adapters ----------------------------------------------
 def test_machine_ignores_bad_clock_samples_and_says_so_throttled(world, caplog):
     s, b, rt = world["s"], world["b"], world["rt"]
     s.put(keys.sim_clock(b), msgpack.packb({"t": 12.5, "rate": 1.0}))
