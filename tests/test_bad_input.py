@@ -311,7 +311,8 @@ def test_robot_and_belt_sensors_ignore_states_that_are_not_finite(world):
         wait(lambda: belt.state is not None, 5, what="the good conveyor state")
         s.put(keys.conveyor_state(b, "belt"),
               msgpack.packb({**st.model_dump(), "t": 2.0, "box_quat": [math.inf, 0, 0, 0]}))
-        wait(lambda: belt._bad == 1, 5, what="the infinite conveyor state refused")
+        s.put(keys.conveyor_state(b, "belt"), msgpack.packb({**st.model_dump(), "t": 3.0, "box_quat": [0.5] * 5000}))
+        wait(lambda: belt._bad == 2, 5, what="the infinite conveyor state and the 5000-number quaternion refused")
         assert belt.state == st
     finally:
         belt.close()

@@ -94,7 +94,8 @@ class ConveyorState(Message):
     box_x: float = 0.0
     box_y: float = 0.0
     box_z: float = 0.0
-    box_quat: list[float] = Field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
+    box_quat: list[float] = Field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0], min_length=4, max_length=4,
+                                  description="w, x, y, z")
     box_speed: float = 0.0
     box_on_belt: bool = False
     box_at_end: bool = False
