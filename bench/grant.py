@@ -161,14 +161,9 @@ class Procs:
         return p
 
     def stop_all(self):
+        from services.common.children import stop_child
         for p in reversed(self.procs):
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop_child(p)
 
 
 class SyncFloor:
@@ -266,7 +261,7 @@ def main(argv=None) -> int:
 
     from services.common.protocol.supervisor import EventSubmission
     from services.common.session import BusOptions, free_port, open_session, wait_for_port
-    from services.supervisor.client import SupervisorClient, submission_querier
+    from services.supervisor.client import submission_querier
     from services.supervisor.process import SupervisorProcess
 
     workdir = args.dir or tempfile.mkdtemp(prefix="overseer-bench-grant-")
@@ -292,7 +287,6 @@ def main(argv=None) -> int:
         with open_session(BusOptions(connect=[endpoint])) as s:
             sup.wait_ready(s)
             echo_q = submission_querier(s, ECHO_KEY, timeout=5)  # the same querier as the grants
-            client = SupervisorClient(s, "bench", timeout=5)
             seqs = {"first_task": 0, "conveyor": 0, "second_task": 0}
             queriers = {m: submission_querier(s, f"overseer/bench/supervisor/event/{m}", timeout=5) for m in seqs}
             i = 0
@@ -335,8 +329,6 @@ def main(argv=None) -> int:
                 print(f"  latency block {b + 1}/{blocks}: raw p50 {pct(raw[-per:], 50):.3f} ms, "
                       f"grant p50 {pct(grant[-per:], 50):.3f} ms", flush=True)
             floor.close()
-            st = client.state()
-            client.close()
             for q in [echo_q, *queriers.values()]:
                 q.undeclare()
         sup.stop()

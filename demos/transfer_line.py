@@ -35,6 +35,7 @@ from pathlib import Path
 
 from des.model import load_cell
 from services.common import keys
+from services.common.children import stop_child
 from services.common.machine import Behaviour, Context, MachineRuntime, load_automaton
 from services.common.protocol.supervisor import LogEntry
 from services.common.session import BusOptions, free_port, open_session, router_options, wait_for_port
@@ -260,14 +261,7 @@ class Child:
 
     def stop(self, timeout: float = 10.0) -> int:
         """SIGTERM (each service then closes its Zenoh session), SIGKILL if it hangs."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        return self.proc.returncode
+        return stop_child(self.proc, timeout)
 
 
 def start_supervisor(endpoint: str, out: Path) -> Child:

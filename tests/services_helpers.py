@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from services.common import keys
+from services.common.children import stop_child
 from services.common.session import BusOptions, free_port, open_session, wait_for_port
 
 REPO = Path(__file__).resolve().parent.parent
@@ -50,13 +51,7 @@ class Router:
         return open_session(self.options(**kw))
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_child(self.proc)
         if self.proc.stdout:
             self.proc.stdout.close()
 
@@ -77,15 +72,9 @@ class Proc:
 
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGTERM, SIGKILL after `timeout` s; returns the exit status."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        rc = stop_child(self.proc, timeout)
         self._log.close()
-        return self.proc.returncode
+        return rc
 
     def kill(self) -> None:
         """SIGKILL, as a crash would (the log stays open: a restart may follow)."""

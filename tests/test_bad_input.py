@@ -31,6 +31,7 @@ import zenoh
 
 from des.model import load_cell
 from services.common import keys
+from services.common.children import stop_child
 from services.common.machine import MachineRuntime, load_automaton
 from services.common.protocol.machine import Goal, MachineCommand, MachineCommandReply, MachineStatus
 from services.common.protocol.physics import BodyCommand, BodyState, ConveyorState, FaultRequest, SimReply
@@ -126,12 +127,7 @@ def world(module_router, tmp_path_factory):
         for stop in reversed(stack):
             stop()
         sup.close()
-        physics.terminate()
-        try:
-            physics.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            physics.kill()
-            physics.wait()
+        stop_child(physics)
         physics_log.close()
 
 

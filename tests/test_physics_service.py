@@ -14,6 +14,7 @@ import msgpack
 import pytest
 
 from services.common import keys
+from services.common.children import stop_child
 from services.common.protocol.physics import (BodyCommand, BodyState, ConveyorCommand, ConveyorState, FaultRequest,
                                               ResetRobotRequest, SimClock, SimReply, SnapshotRequest)
 from services.physics.snapshot import png_size
@@ -86,12 +87,7 @@ def cell(module_router):
                "output": output}
         for sub in (body, belt, clock):
             sub.sub.undeclare()
-    proc.terminate()
-    try:
-        proc.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    stop_child(proc, timeout=15)
 
 
 def test_state_is_published_at_20_hz_or_more_with_the_sim_clock(cell):

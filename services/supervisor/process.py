@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from services.common import keys
+from services.common.children import stop_child
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -53,13 +54,7 @@ class SupervisorProcess:
             self.proc.wait()
 
     def stop(self, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.kill()
-        return self.proc.returncode
+        return stop_child(self.proc, timeout)
 
     def wait(self, timeout: float = 30.0) -> int:
         return self.proc.wait(timeout=timeout)
