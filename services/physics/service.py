@@ -1,10 +1,11 @@
 """The physics service: steps the shared world and serves it over Zenoh.
 
 One simulation thread owns MuJoCo (and the GL context for snapshots).  Bus callbacks never
-touch it: subscribers decode and store the latest command, queryables hand their request
-to the simulation thread and wait for its answer, which they send back.  Bad payloads are
-answered (queries) or logged and dropped (subscriptions); nothing a peer sends can stop
-the loop.
+touch it: subscribers decode and store the latest command, queryables hand the decoded
+request and the query itself to the simulation thread, which answers it when it has served
+it (a callback never waits: a burst of queries, a slow snapshot cannot tie up the
+session's threads).  Bad payloads are answered (queries) or logged and dropped
+(subscriptions); nothing a peer sends can stop the loop.
 
 Keys (cell `{cell}`, robot `{robot}`, conveyor `{conveyor}`):
   publishes   sim/clock, body/{robot}/state (every 20 ms of sim time, at most 100/s of
@@ -24,7 +25,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 from pydantic import ValidationError
@@ -51,18 +52,32 @@ log = logging.getLogger("overseer.physics")
 
 STEPS_PER_TICK = 5  # mj_steps between looks at the bus (10 ms of sim time)
 MAX_WALL_RATE = 100.0  # Hz, cap on state publications in wall time
-QUERY_TIMEOUT = 10.0  # s a queryable waits for the simulation thread
 ACTIONS = ("spawn_box", "reset_robot", "fault")  # the queries that change the world (snapshot only looks)
 EMPTY_MAP = b"\x80"  # msgpack {}: what a query without payload asks for
 
 
 @dataclass
 class _Pending:
+    """A decoded request waiting for the simulation thread, with the query to answer."""
+
     kind: str
     request: Any
-    done: threading.Event = field(default_factory=threading.Event)
-    payload: bytes = b""
-    error: bool = False
+    query: Any
+    key: str
+
+    def answer(self, payload: bytes, error: bool = False) -> None:
+        try:
+            if error:
+                self.query.reply_err(payload)
+            else:
+                self.query.reply(self.key, payload)
+        except Exception as exc:  # the querier may have given up; that is its problem, not ours
+            log.debug("%s: reply failed: %s", self.kind, exc)
+        finally:
+            try:
+                self.query.drop()
+            except Exception:
+                pass
 
 
 class PhysicsService:
@@ -147,15 +162,9 @@ class PhysicsService:
             if self._stop.is_set():
                 query.reply_err(SimReply(ok=False, reason="physics service is stopping").encode())
                 return
-            pending = _Pending(kind, request)
-            self._requests.put(pending)
-            if not pending.done.wait(QUERY_TIMEOUT):
-                query.reply_err(SimReply(ok=False, reason=f"simulation did not answer within {QUERY_TIMEOUT} s").encode())
-                return
-            if pending.error:
-                query.reply_err(pending.payload)
-            else:
-                query.reply(key, pending.payload)
+            self._requests.put(_Pending(kind, request, query, key))  # answered by the simulation thread
+            if self._drained.is_set():  # the loop ended while we queued: nobody else will answer
+                self._drain()
         return handle
 
     # ------------------------------------------------------------------ simulation side
@@ -173,15 +182,13 @@ class PhysicsService:
             elif p.kind == "fault":
                 sim.faults.inject(r.kind, force=r.force, direction=r.direction, duration=r.duration)
             elif p.kind == "snapshot":
-                p.payload = sim.snapshot(r.camera, r.width, r.height)
+                p.answer(sim.snapshot(r.camera, r.width, r.height))
                 return
-            p.payload = SimReply(ok=True, t=sim.time).encode()
         except Exception as err:
             log.info("refused %s: %s", p.kind, err)
-            p.error = True
-            p.payload = SimReply(ok=False, reason=str(err), t=sim.time).encode()
-        finally:
-            p.done.set()
+            p.answer(SimReply(ok=False, reason=str(err), t=sim.time).encode(), error=True)
+            return
+        p.answer(SimReply(ok=True, t=sim.time).encode())
 
     def _apply_commands(self) -> None:
         with self._lock:
@@ -225,6 +232,15 @@ class PhysicsService:
     def stop(self) -> None:
         self._stop.set()
 
+    def _drain(self) -> None:
+        """Answer whatever still waits for the simulation thread, once its loop has ended."""
+        while True:
+            try:
+                p = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            p.answer(SimReply(ok=False, reason="physics service stopped").encode(), error=True)
+
     def run(self, duration: float | None = None) -> None:
         """Serve until stop() (or `duration` s of sim time); undeclares everything on exit."""
         self._declare()
@@ -261,11 +277,6 @@ class PhysicsService:
                         wall0, sim0 = now, sim.time
         finally:
             self._stop.set()
-            while True:  # answer whatever is still waiting
-                try:
-                    p = self._requests.get_nowait()
-                except queue.Empty:
-                    break
-                p.error, p.payload = True, SimReply(ok=False, reason="physics service stopped").encode()
-                p.done.set()
+            self._drained.set()
+            self._drain()
             undeclare_all(self._decls)
