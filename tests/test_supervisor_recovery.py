@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -143,6 +144,21 @@ def test_retransmission_after_restart_returns_the_original_decision(router, tmp_
             sup.close()
 
 
+@contextmanager
+def serving(router, journal, **kw):
+    """A supervisor process on `journal` (ready) and a client of it; both stopped after."""
+    with router.session() as session:
+        client = SupervisorClient(session, "paper", timeout=5)
+        sup = SupervisorProcess(router.endpoint, journal, **kw)
+        try:
+            sup.wait_ready(session)
+            yield client, sup
+        finally:
+            client.close()
+            sup.stop()
+            sup.close()
+
+
 def _run_cli(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
@@ -152,21 +168,14 @@ def test_verify_reads_the_journal_of_a_running_and_of_a_killed_supervisor(router
     """`supervisor verify` only reads: it checks the chain while the supervisor writes it (no
     "in use by another process"), and after kill -9 (WAL and shared-memory files left behind)."""
     journal = tmp_path / "journal.sqlite"
-    with router.session() as session:
-        client = SupervisorClient(session, "paper", timeout=5)
-        sup = SupervisorProcess(router.endpoint, journal)
-        try:
-            sup.wait_ready(session)
-            for e in NOMINAL[:4]:
-                assert client.submit(OWNER[e], e).accepted
-            res = _run_cli("supervisor", "verify", "--journal", str(journal))
-            assert res.returncode == 0, res.stdout + res.stderr
-            assert "4 entries, hash chain intact" in res.stdout
-            assert client.submit(OWNER[NOMINAL[4]], NOMINAL[4]).accepted  # the writer was not disturbed
-            sup.kill()
-        finally:
-            client.close()
-            sup.close()
+    with serving(router, journal) as (client, sup):
+        for e in NOMINAL[:4]:
+            assert client.submit(OWNER[e], e).accepted
+        res = _run_cli("supervisor", "verify", "--journal", str(journal))
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "4 entries, hash chain intact" in res.stdout
+        assert client.submit(OWNER[NOMINAL[4]], NOMINAL[4]).accepted  # the writer was not disturbed
+        sup.kill()
     assert Path(f"{journal}-wal").exists()
     res = _run_cli("supervisor", "verify", "--journal", str(journal))
     assert res.returncode == 0 and "5 entries, hash chain intact" in res.stdout, res.stdout + res.stderr
@@ -180,17 +189,9 @@ def test_verify_reads_the_journal_of_a_running_and_of_a_killed_supervisor(router
 
 def test_corrupted_journal_refused_by_the_process_and_repaired_on_request(router, tmp_path):
     journal = tmp_path / "journal.sqlite"
-    with router.session() as session:
-        client = SupervisorClient(session, "paper", timeout=5)
-        sup = SupervisorProcess(router.endpoint, journal)
-        try:
-            sup.wait_ready(session)
-            for e in NOMINAL[:5]:
-                assert client.submit(OWNER[e], e).accepted
-        finally:
-            client.close()
-            sup.stop()
-            sup.close()
+    with serving(router, journal) as (client, _):
+        for e in NOMINAL[:5]:
+            assert client.submit(OWNER[e], e).accepted
     assert _run_cli("supervisor", "verify", "--journal", str(journal)).returncode == 0
     db = sqlite3.connect(journal)
     db.execute("DROP TRIGGER journal_no_update")
