@@ -17,8 +17,6 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-import pytest
-
 from services.supervisor.client import SupervisorClient, SupervisorUnreachable
 from services.supervisor.process import REPO, SupervisorProcess
 from test_supervisor_service import NOMINAL, OWNER, PAPER, kind_of
