@@ -326,6 +326,8 @@ def test_transfer_line_agrees_with_libfaudes_and_tct(n, tmp_path, monkeypatch):
     result = faudes.Generator()
     faudes.SupCon(to_faudes(plant), to_faudes(spec, system=False), result)
     assert (sup.n_states, sup.n_transitions) == (result.Size(), result.TransRelSize())
+    # the same language, not only the same sizes (both are trim: L_m fixes L too)
+    assert faudes.LanguageEquality(to_faudes(sup), result) and faudes.IsTrim(result)
     assert sup.n_states == 3 * 4 ** (n - 1)
     monkeypatch.chdir(tmp_path)
     pitct.init(str(tmp_path / "tct"), overwrite=True)

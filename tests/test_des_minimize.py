@@ -210,6 +210,14 @@ def test_faudes_statemin_agrees_on_larger_automata():
         faudes.StateMin(to_faudes(a), out)
         assert ours.n_states == int(out.Size())
         assert ours.n_transitions == int(out.TransRelSize())
+        # minimal automata are unique up to numbering: the same automaton, not only its sizes
+        lists = out.ToLists()
+        states, delta, init, marked = lists[0], lists[-3], lists[-2], lists[-1]
+        num = {q: i for i, q in enumerate([init[0]] + [q for q in states if q != init[0]])}
+        theirs = des.Automaton(len(num), [(num[s], int(e[1:]), num[d]) for s, e, d in delta],
+                               marked=[num[q] for q in marked])
+        bare = des.Automaton(ours.n_states, ours.transitions, ours.marked, ours.initial)
+        assert des.isomorph(bare, theirs)
 
 
 def test_edge_cases_and_large_event_codes():
