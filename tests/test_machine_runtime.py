@@ -268,8 +268,10 @@ def test_an_operator_reset_after_a_halt_is_adopted(rig, test_model):
     client = SupervisorClient(rig.s_test, cell)
     assert client.state().mode == "halted"
     rec.go["Idle"], rec.want["Idle"] = True, 1
+    sent = rt.submissions
     time.sleep(0.5)
-    assert rt.state == 0 and rt.history[-1][3] == "halted"  # no request while halted
+    # no request while halted (one would also be answered "halted": count the submissions)
+    assert rt.state == 0 and rt.submissions == sent and rt.history[-1] == ("report", 4, 1, "halted")
     assert client.reset(reason="test").accepted
     assert wait_until(lambda: rt.state == 1, 5), rt.status()
     assert rt.link == "ok"
