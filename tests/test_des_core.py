@@ -110,7 +110,9 @@ def test_sync_of_disjoint_alphabets_is_the_shuffle():
     c = des.Automaton(2, [(0, 5, 1)], marked=[1])
     s = des.sync(A, c)
     assert (s.n_states, s.n_transitions) == (4, 6)
-    assert len(s.marked) == 1
+    # (0,0) -1-> (1,0), -5-> (0,1); (1,0) -2-> (0,0), -5-> (1,1); (0,1) -1-> (1,1); (1,1) -2-> (0,1)
+    assert rows(s) == [(0, 1, 1), (0, 5, 2), (1, 2, 0), (1, 5, 3), (2, 1, 3), (3, 2, 2)]
+    assert s.marked.tolist() == [2]  # (0, 1): marked in both
 
 
 def test_meet_is_the_intersection():

@@ -274,7 +274,9 @@ def test_selfloop(tct, a, events):
     try:
         ours = des.selfloop(a, events)
     except ValueError:
-        return  # an event already leads elsewhere: TCT would make it nondeterministic
+        # only when an event already leads elsewhere: TCT would make it nondeterministic
+        assert any(a.next_state(q, e) not in (None, q) for q in range(a.n_states) for e in events)
+        return
     pitct.selfloop("SL", to_tct("SLA", a), events)
     same_as_tct(ours, from_tct("SL"), "SELFLOOP vs TCT selfloop")
 
