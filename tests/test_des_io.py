@@ -278,6 +278,10 @@ def test_dot_renders_every_state_and_edge(a):
     nodes = [l for l in plain.splitlines() if l.startswith("node ")]
     assert len(edges) == a.n_transitions + 1  # + the entry arrow
     assert len(nodes) == a.n_states + 1
+    # each edge joins the right states ("edge TAIL HEAD ..."), not only the right number of them
+    ends = sorted(tuple(l.split()[1:3]) for l in edges)
+    assert ends == sorted([("__start", str(a.initial))] +
+                          [(str(s), str(d)) for s, _, d in a.transition_list()])
     dashed = [l for l in edges if " dashed " in l]
     assert len(dashed) == sum(1 for _, e, _ in a.transition_list() if e not in a.controllable)
 
