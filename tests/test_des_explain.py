@@ -52,8 +52,7 @@ def test_spec_forbids_directly_and_names_the_component():
     plant = aut(2, [(0, 5, 1), (1, 7, 0), (0, 1, 0), (1, 1, 1)])
     sup = des.supcon(plant, spec)
     ex = Explainer(plant, spec, specs={"a": spec_a, "b": spec_b}, supervisor=sup)
-    assert ex.control_data() == {} or all(ex.why(x, e).kind == "spec"
-                                          for x, evs in ex.control_data().items() for e in evs)
+    assert ex.control_data() == {}  # a and b allow all the plant does: nothing is disabled
     # a spec that forbids 1 after 5
     spec_c = aut(2, [(0, 5, 1), (1, 7, 0), (0, 1, 0)])
     sup = des.supcon(plant, spec_c)
