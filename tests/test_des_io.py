@@ -88,7 +88,8 @@ def test_json_syntax_error_has_line(tmp_path):
     path.write_text('{\n "n_states": 2,\n "transitions": [\n')
     with pytest.raises(ReadError) as info:
         read_json(path)
-    assert info.value.line is not None and "not valid JSON" in str(info.value)
+    # the text ends inside the list opened on line 3: JSON expects a value on line 4
+    assert info.value.line == 4 and "line 4: not valid JSON" in str(info.value), str(info.value)
 
 
 # ------------------------------------------------------------------------- ADS
