@@ -328,6 +328,7 @@ def test_transfer_line_model_is_the_reference_problem():
     sup = cell.supervisor()
     assert (sup.n_states, sup.n_transitions) == (des.supcon(plant, spec).n_states,
                                                  des.supcon(plant, spec).n_transitions)
+    assert des.isomorph(sup.with_(event_names={}), des.supcon(plant, spec))  # not only its sizes
     assert cell.specs["buffer1"].alphabet == tuple(cell.alphabet)
 
 
