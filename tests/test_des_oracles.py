@@ -13,9 +13,10 @@ from collections import deque
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 import des
+from des.model import load_cell
 from des.oracles import to_faudes
 
 faudes = pytest.importorskip("faudes")
@@ -238,8 +239,13 @@ def tct_condat(plant: str, sup: str) -> dict[int, tuple[int, ...]]:
     return {s: tuple(sorted(v)) for s, v in out.items() if v}
 
 
+PAPER = load_cell("paper")
+
+
 @settings(**EXAMPLES)
 @given(plants, specs)
+# random cases rarely disable anything (1 of 40 did): the paper's cell disables 1 and 21 at once
+@example(PAPER.plant(), PAPER.spec())
 def test_condat(tct, plant, spec):
     sup = des.supcon(plant, spec)
     if not sup.n_states:
