@@ -227,7 +227,10 @@ def test_map_cache_is_keyed_by_the_world_file(tmp_path, monkeypatch):
     first = load_or_build(spec)
     files = list((tmp_path / "cache" / "planner").glob("map-*.npz"))
     assert len(files) == 1
+    stamp = files[0].stat()
     second = load_or_build(spec)
+    again = files[0].stat()  # read from the cache, not built and written again
+    assert (again.st_ino, again.st_mtime_ns) == (stamp.st_ino, stamp.st_mtime_ns)
     assert (second.free == first.free).all() and np.array_equal(second.height, first.height, equal_nan=True)
     assert second.sites == first.sites
     # a changed world is a different map (the first tread raised by 5 cm)
