@@ -271,7 +271,7 @@ def test_minstate(tct, a):
     theirs = from_tct("MM")
     assert_same_languages(ours, theirs, "MINSTATE vs TCT minstate")
     same_as_tct(ours, theirs, "MINSTATE vs TCT minstate")
-    assert ours.n_states <= des.trim(a).n_states or ours.n_states <= a.n_states
+    assert ours.n_states <= len(des.reachable(a))  # no unreachable state is kept
 
 
 @settings(**EXAMPLES)
