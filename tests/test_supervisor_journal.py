@@ -171,6 +171,10 @@ def test_repair_on_request_keeps_the_good_prefix_and_a_copy(tmp_path, model):
         assert "dropped entries 15..20" in rec.repaired
         copies = [p for p in os.listdir(tmp_path) if ".corrupt-" in p]
         assert len(copies) == 1
+        copy = sqlite3.connect(tmp_path / copies[0])  # the copy keeps all 20 entries, the bad one too
+        rows = copy.execute("SELECT seq, body FROM journal ORDER BY seq").fetchall()
+        copy.close()
+        assert [r[0] for r in rows] == list(range(1, 21)) and rows[14][1] == b"\x00"
         # the repaired journal continues from 14 and stays a valid chain
         more = run_cycles(eng, 3)
         j.append(more)
