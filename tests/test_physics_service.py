@@ -87,7 +87,11 @@ def cell(module_router):
                "output": output}
         for sub in (body, belt, clock):
             sub.sub.undeclare()
-    stop_child(proc, timeout=15)
+    rc = stop_child(proc, timeout=15)
+    # every query of this module's tests was answered and the service stopped cleanly on SIGTERM
+    # (a callback or shutdown error leaves a traceback, or a non-zero exit code)
+    log = "".join(output)
+    assert rc == 0 and "Traceback" not in log, f"physics exited with {rc}:\n{log[-3000:]}"
 
 
 def test_state_is_published_at_20_hz_or_more_with_the_sim_clock(cell):

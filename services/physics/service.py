@@ -94,6 +94,7 @@ class PhysicsService:
         self._belt_cmd: ConveyorCommand | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._drained = threading.Event()  # the loop has ended: queued queries are answered by whoever queues
         self._cmd_sim_time = 0.0
         self._walking = False
         self.bad_payloads = 0
