@@ -124,6 +124,7 @@ def test_up_until_ready_writes_summary_and_logs(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "ready" and s["services"] == ["router", "supervisor"]
     assert s["exit_codes"]["supervisor"] in (0, -signal.SIGTERM)
+    assert all(c in (0, -signal.SIGTERM) for c in s["exit_codes"].values()), s["exit_codes"]
     assert "resumed at entry 0" in (out / "logs" / "supervisor.log").read_text()
 
 
@@ -188,6 +189,7 @@ def test_up_with_physics_takes_the_initial_position_picture(tmp_path):
                         "ready", "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stdout + p.stderr
     s = json.loads((out / "summary.json").read_text())
+    assert all(c in (0, -signal.SIGTERM) for c in s["exit_codes"].values()), s["exit_codes"]  # stopped cleanly
     png = Path(s["snapshots"]["1-initial-position"]).read_bytes()
     assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
     assert s["sim_s"] is not None  # the sim clock was seen

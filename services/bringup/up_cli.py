@@ -10,8 +10,9 @@ it exits 0 once the supervisor accepted the success flag (13); with `--until rea
 every service is alive; without `--until` it runs until Ctrl-C.  A crashed service is
 restarted with backoff and said so; Ctrl-C stops everything.
 
-Exit codes: 0 done, 1 timeout or a service not ready, 2 bad arguments or a service the
-delivery needs is not available, 130 interrupted.
+Exit codes: 0 done, 1 timeout, a service not ready, or a service that did not stop cleanly
+(exit status other than 0 or SIGTERM), 2 bad arguments or a service the delivery needs is
+not available, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -111,8 +112,9 @@ def run(args: argparse.Namespace) -> int:
         summary = up.close(status)
         up.print_summary(summary)
         bad = {n: c for n, c in summary["exit_codes"].items() if c not in (0, None, -15)}
-        if bad:
-            print(f"  exit codes      : {bad}")
+        if bad:  # a service that crashed, even on the way out, is a failure to see (logs/<name>.log)
+            print(f"  exit codes      : {bad}: not every service stopped cleanly (see {up.out / 'logs'})")
+            code = code or 1
     return code
 
 
