@@ -112,9 +112,16 @@ def world(module_router, tmp_path_factory):
             stack.append(dash.close)
             body_a = Latest(s, keys.body_state(a, "robot"), BodyState)
             belt_a = Latest(s, keys.conveyor_state(a, "belt"), ConveyorState)
-            s.put(keys.body_cmd(a, "robot"), BodyCommand(mode="lie").encode())
-            wait(lambda: physics.poll() is None and body_a.msg is not None and body_a.msg.mode == "lie"
-                 and belt_a.msg is not None and belt_a.msg.box_present, 90, what="the physics service, robot lying")
+
+            def lying() -> bool:
+                # a command is a publication: one sent before the physics service subscribed is
+                # lost (its start-up can take longer than everything above), so send it until obeyed
+                if body_a.msg is None or body_a.msg.mode != "lie":
+                    s.put(keys.body_cmd(a, "robot"), BodyCommand(mode="lie").encode())
+                    return False
+                return physics.poll() is None and belt_a.msg is not None and belt_a.msg.box_present
+
+            wait(lying, 90, what="the physics service, robot lying")
             yield {"s": s, "a": a, "b": b, "physics": physics, "body": body_a, "belt": belt_a, "rt": rt,
                    "rt2": rt2, "sim_body": body,
                    "planner": planner, "sites": planner.planner.map.sites, "dash": dash,
