@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from des.model import load_cell
+from services.cli import stop_with_parent
 from services.common import keys
 from services.common.children import stop_child
 from services.common.machine import Behaviour, Context, MachineRuntime, load_automaton
@@ -127,18 +128,6 @@ def event_codes(automaton) -> dict[str, int]:
 
 
 # ------------------------------------------------------------------ one machine's process
-def stop_when_orphaned(stop: threading.Event) -> None:
-    """Set `stop` once the demo that started us is gone (even killed with SIGKILL)."""
-    parent = os.getppid()
-
-    def watch():
-        while os.getppid() == parent and not stop.is_set():
-            time.sleep(0.5)
-        stop.set()
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
 def run_machine(args: argparse.Namespace) -> int:
     """`machine ID`: serve one machine of the line until SIGTERM/SIGINT."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr)
@@ -151,7 +140,7 @@ def run_machine(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    stop_when_orphaned(stop)
+    stop_with_parent()  # SIGTERM to ourselves once the demo is gone (even killed with SIGKILL)
     with open_session(BusOptions(connect=[args.connect])) as session:
         MachineRuntime(session, CELL, args.machine, automaton, behaviours(station)).run_until(stop)
     return 0

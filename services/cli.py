@@ -60,11 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _stop_with_parent() -> None:
+def stop_with_parent() -> None:
     """Stop this service (SIGTERM to itself, so it shuts down cleanly) once its parent is gone.
 
-    Services started by `overseer up` or `overseer chaos` run in their own sessions so that
-    Ctrl-C reaches only the manager; without this, a manager killed with SIGKILL would leave
+    Services started by `overseer up`, `overseer chaos` or a demo (which set OVERSEER_PARENT_PID)
+    run in their own sessions so that Ctrl-C reaches only the manager; without this, a manager killed with SIGKILL would leave
     a whole cell of orphans running.
     """
     try:
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module.configure(sub)
     args = sub.parse_args(rest)
-    _stop_with_parent()
+    stop_with_parent()
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
